@@ -1,0 +1,1 @@
+"""Learned and baseline crowd-navigation policies behind one `Policy` protocol."""

@@ -1,0 +1,1 @@
+"""Crowd-navigation digital twin: training world, MuJoCo twin, perception and evaluation."""

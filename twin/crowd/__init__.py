@@ -1,0 +1,1 @@
+"""Crowd simulation: ORCA, scenario generation and the batched kinematic training world."""
