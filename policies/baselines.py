@@ -20,14 +20,14 @@ def _to_goal_pref(state: NavState) -> np.ndarray:
 
 @dataclass
 class StraightPolicy:
-    """Drive straight at the goal at v_pref (slowing within 1 m, as CrowdNav's preferred velocity)."""
+    """Drive straight at the goal at v_pref, ignoring everyone (CrowdNav's `linear` policy)."""
 
     name: str = "straight"
     nfe: int = 0
 
     def act(self, state: NavState, *, generator=None, noise=None) -> np.ndarray:
-        pref = _to_goal_pref(state) * state.v_pref[:, None]
-        return world_from_goal(pref, state.goal_heading)
+        vel_goal = np.stack([state.v_pref, np.zeros_like(state.v_pref)], axis=1).astype(np.float64)
+        return world_from_goal(vel_goal, state.goal_heading)
 
 
 @dataclass

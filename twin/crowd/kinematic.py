@@ -22,8 +22,9 @@ observation is in ``info["final_obs"]``. With ``autoreset=False`` a finished slo
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Literal, Sequence
+from typing import Literal
 
 import numpy as np
 

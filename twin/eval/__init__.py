@@ -1,0 +1,1 @@
+"""Evaluation: episode metrics, confidence intervals, fixed-seed runs and their reports."""
