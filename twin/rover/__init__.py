@@ -1,0 +1,1 @@
+"""The rover: mecanum kinematics, wheel velocity controller and wheel-encoder odometry (no MuJoCo import)."""

@@ -1,0 +1,57 @@
+"""Wheel-encoder odometry: the rover's pose estimate from encoder count increments.
+
+Each update turns the count increments of the four wheels into a body displacement with the
+least-squares mecanum forward kinematics and integrates it on SE(2) (midpoint heading), in the
+world frame the estimate was started in.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from twin.geometry import wrap_angle
+from twin.rover.encoders import EncoderConfig
+from twin.rover.kinematics import MecanumGeometry, forward_kinematics
+
+
+class WheelOdometry:
+    """Pose estimate (x, y, yaw) in the world frame and body velocity estimate from encoders."""
+
+    def __init__(self, geometry: MecanumGeometry, encoder: EncoderConfig):
+        self.geometry = geometry
+        self.encoder = encoder
+        self._pose = np.zeros(3)
+        self._vel_robot = np.zeros(3)
+        self._last_counts: np.ndarray | None = None
+
+    def reset(self, pose_world: np.ndarray, counts: np.ndarray) -> None:
+        """Start at `pose_world` (x, y, yaw) with the current encoder `counts` (4,)."""
+        self._pose = np.array(pose_world, dtype=np.float64)
+        self._vel_robot = np.zeros(3)
+        self._last_counts = np.array(counts, dtype=np.int64)
+
+    def update(self, counts: np.ndarray, dt_s: float) -> np.ndarray:
+        """Integrate the increment since the last counts over `dt_s` seconds; returns the pose (3,)."""
+        if self._last_counts is None:
+            raise RuntimeError("WheelOdometry.update before reset")
+        counts = np.asarray(counts, dtype=np.int64)
+        dtheta = (counts - self._last_counts) * self.encoder.rad_per_count
+        self._last_counts = counts.copy()
+        dx, dy, dyaw = forward_kinematics(dtheta, self.geometry)
+        yaw_mid = self._pose[2] + 0.5 * dyaw
+        c, s = np.cos(yaw_mid), np.sin(yaw_mid)
+        self._pose[0] += c * dx - s * dy
+        self._pose[1] += s * dx + c * dy
+        self._pose[2] = float(wrap_angle(self._pose[2] + dyaw))
+        self._vel_robot = np.array([dx, dy, dyaw]) / dt_s
+        return self._pose.copy()
+
+    @property
+    def pose_world(self) -> np.ndarray:
+        """(3,) estimated x, y (m) and yaw (rad) in the world frame (a copy)."""
+        return self._pose.copy()
+
+    @property
+    def velocity_robot(self) -> np.ndarray:
+        """(3,) estimated vx, vy (m/s) and wz (rad/s) in the robot frame over the last update (a copy)."""
+        return self._vel_robot.copy()
