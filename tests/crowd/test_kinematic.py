@@ -153,3 +153,20 @@ def test_orca_robot_reproduces_crowdnav_visible_and_invisible():
     lo, hi = inv.summary["success_rate"]["ci95"]
     assert lo - 0.03 <= 0.43 <= hi + 0.03
     assert vis.summary["success_rate"]["mean"] >= 0.99
+
+
+def test_fused_step_matches_the_public_human_model():
+    """The world's compiled step moves humans exactly as twin.crowd.humans.human_velocities says."""
+    from twin.crowd.humans import HumanModel, human_velocities
+
+    for visibility in ("visible", "invisible"):
+        w = KinematicWorld(WorldConfig(scenario=ScenarioConfig(num_humans=7), num_envs=6, visibility=visibility))
+        obs = w.reset(seed=9)
+        for _ in range(12):
+            act = OrcaPolicy().act(obs)
+            gt = w.ground_truth()
+            expected = human_velocities(HumanModel(), gt.robot_pos, gt.robot_vel, gt.human_pos, gt.human_vel,
+                                        gt.human_goal, gt.robot_visible, w.human_radius, w.robot_radius)
+            obs, r, te, tr, info = w.step(act)
+            keep = ~(te | tr)
+            np.testing.assert_allclose(w.human_vel[keep], expected[keep], atol=1e-12)

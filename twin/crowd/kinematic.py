@@ -12,9 +12,10 @@ dt = 0.25 s. Each step, in CrowdNav's order:
    +1), discomfort (closest distance d < 0.2 m: -0.1 + d/2, paper eq. 1), else 0;
 4. everyone moves (also on the final step, as CrowdNav does).
 
-Episodes: episode ``k`` of a world reset with ``seed`` draws its scenario and visibility from
-``np.random.default_rng([seed, k])`` only, so its result does not depend on the batch size or on
-which slot runs it. With ``autoreset=True`` a finished slot starts the next unused episode id at
+Episodes: episode ``k`` of a world reset with ``seed`` draws its scenario and visibility from its
+own random streams (``twin.crowd.scenarios.episode_key(seed, k, stream)``) only, so its result does
+not depend on the batch size or on which slot runs it, and ``episode_scenario(config, seed, k)``
+gives the MuJoCo twin the very same scene. With ``autoreset=True`` a finished slot starts the next unused episode id at
 once and the observation row returned is that episode's first; the finished episode's last
 observation is in ``info["final_obs"]``. With ``autoreset=False`` a finished slot is frozen
 (``info["active"]`` False, reward 0, flags False) until the next ``reset``.
@@ -22,15 +23,29 @@ observation is in ``info["final_obs"]``. With ``autoreset=False`` a finished slo
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Literal
 
 import numpy as np
+from numba import njit
 
 from twin.contracts import NavState
-from twin.crowd.humans import HumanModel, human_velocities
-from twin.crowd.scenarios import ScenarioConfig, sample_scenario
+from twin.crowd.humans import HumanModel
+from twin.crowd.orca import _orca_scene, scratch
+from twin.crowd.scenarios import (
+    STREAM_SCENARIO,
+    STREAM_VISIBILITY,
+    ScenarioConfig,
+    _episode_key,
+    place_crowd,
+    placement_error,
+    uniform,
+)
+
+# Outcome codes of the step kernel.
+_NONE, _TIMEOUT, _COLLISION, _SUCCESS = 0, 1, 2, 3
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -154,28 +169,25 @@ class KinematicWorld:
             raise ValueError(f"episode_ids must have {b} entries (one per slot), got shape {ids.shape}")
         self._seed = int(seed)
         self._next_episode = int(ids.max()) + 1
-        for slot, eid in enumerate(ids):
-            self._start_episode(slot, int(eid))
+        self._start_episodes(np.arange(b), ids)
         return self.observe()
 
-    def _start_episode(self, slot: int, episode_id: int) -> None:
-        rng = np.random.default_rng([self._seed, episode_id])
-        sc = sample_scenario(self.config.scenario, rng)
-        vis = self.config.visibility
-        self.robot_visible[slot] = vis == "visible" or (vis == "mixed" and rng.random() < 0.5)
-        self.robot_pos[slot], self.robot_goal[slot] = sc.robot_start, sc.robot_goal
-        self.robot_vel[slot] = 0.0
-        self.human_pos[slot], self.human_goal[slot] = sc.human_start, sc.human_goal
-        self.human_vel[slot] = 0.0
-        self.human_radius[slot] = sc.human_radius
-        self.time_s[slot] = 0.0
-        self.steps[slot] = 0
-        self.episode_id[slot] = episode_id
-        self.active[slot] = True
-        self._ret[slot] = 0.0
-        self._disc_steps[slot] = 0
-        self._min_dist[slot] = np.inf
-        self._path[slot] = 0.0
+    def _start_episodes(self, slots: np.ndarray, episode_ids: np.ndarray) -> None:
+        """Begin episodes `episode_ids` in `slots`: scenario, visibility and cleared accumulators."""
+        sc = self.config.scenario
+        vis_mode = {"visible": 0, "invisible": 1, "mixed": 2}[self.config.visibility]
+        failed = _reset_kernel(
+            slots.astype(np.int64), episode_ids.astype(np.int64), np.uint64(self._seed % 2**64), vis_mode,
+            sc.kind == "circle", sc.circle_radius_m, sc.square_width_m, sc.circle_jitter_m, sc.robot_radius_m,
+            sc.human_radius_m, sc.spawn_clearance_m, sc.max_tries, sc.max_restarts,
+            self.robot_pos, self.robot_vel, self.robot_goal, self.human_pos, self.human_vel, self.human_goal,
+            self.human_radius, self.robot_visible, self.time_s, self.steps, self._ret, self._disc_steps,
+            self._min_dist, self._path,
+        )
+        if failed >= 0:
+            raise placement_error(sc)
+        self.episode_id[slots] = episode_ids
+        self.active[slots] = True
 
     # ------------------------------------------------------------------------------------ step
     def step(self, actions: np.ndarray):
@@ -197,69 +209,38 @@ class KinematicWorld:
         speed = np.linalg.norm(act, axis=1, keepdims=True)
         act = np.where(speed > cfg.v_pref_mps, act * (cfg.v_pref_mps / np.maximum(speed, 1e-12)), act)
         active = self.active.copy()
-        dt = cfg.time_step_s
-
-        new_human_vel = self.human_vel
-        if self._n:
-            new_human_vel = human_velocities(
-                cfg.humans, self.robot_pos, self.robot_vel, self.human_pos, self.human_vel, self.human_goal,
-                self.robot_visible, self.human_radius, self.robot_radius,
-            )
-            # Closest approach during the step: humans at their previous velocities, robot at `act`.
-            rel = self.human_pos - self.robot_pos[:, None, :]
-            disp = (self.human_vel - act[:, None, :]) * dt
-            seg_sq = np.sum(disp * disp, axis=-1)
-            t = np.clip(-np.sum(rel * disp, axis=-1) / np.maximum(seg_sq, 1e-300), 0.0, 1.0)
-            closest = rel + t[..., None] * disp
-            dist = np.sqrt(np.sum(closest * closest, axis=-1)) - self.human_radius - self.robot_radius
-            dmin = dist.min(axis=1)
-        else:
-            dmin = np.full(b, np.inf)
-        end_pos = self.robot_pos + act * dt
-        reached = np.linalg.norm(end_pos - self.robot_goal, axis=1) < self.robot_radius
-
-        timeout = self.time_s >= cfg.time_limit_s - cfg.timeout_margin_s - 1e-9
-        collision = ~timeout & (dmin < 0.0)
-        success = ~timeout & ~collision & reached
-        discomfort = ~timeout & ~collision & ~success & (dmin < cfg.discomfort_dist_m)
+        hm = cfg.humans
         reward = np.zeros(b)
-        reward[collision] = cfg.collision_reward
-        reward[success] = cfg.success_reward
-        reward[discomfort] = (dmin[discomfort] - cfg.discomfort_dist_m) * cfg.discomfort_factor
-        reward[~active] = 0.0
-        terminated = (collision | success) & active
-        truncated = timeout & active
-
-        # Per-episode accumulators, then motion (CrowdNav moves everyone even on the final step).
-        self._ret += np.where(active, cfg.step_discount ** self.steps * reward, 0.0)
-        self._disc_steps += (discomfort & active)
-        self._min_dist = np.where(active, np.minimum(self._min_dist, dmin), self._min_dist)
-        self._path += np.where(active, np.linalg.norm(act, axis=1) * dt, 0.0)
-        a2 = active[:, None]
-        self.robot_pos = np.where(a2, end_pos, self.robot_pos)
-        self.robot_vel = np.where(a2, act, self.robot_vel)
-        if self._n:
-            a3 = active[:, None, None]
-            self.human_pos = np.where(a3, self.human_pos + new_human_vel * dt, self.human_pos)
-            self.human_vel = np.where(a3, new_human_vel, self.human_vel)
-        self.time_s = np.where(active, self.time_s + dt, self.time_s)
-        self.steps += active
-
+        outcome = np.zeros(b, np.int8)
+        discomfort = np.zeros(b, np.bool_)
+        _step_kernel(
+            self.robot_pos, self.robot_vel, self.robot_goal, self.human_pos, self.human_vel, self.human_goal,
+            self.human_radius, float(self.robot_radius), self.robot_visible, active, self.time_s, self.steps, act,
+            self._ret, self._disc_steps, self._min_dist, self._path,
+            cfg.time_step_s, cfg.time_limit_s - cfg.timeout_margin_s - 1e-9, cfg.discomfort_dist_m,
+            cfg.collision_reward, cfg.success_reward, cfg.discomfort_factor, cfg.step_discount,
+            hm.time_step_s, hm.neighbor_dist_m, hm.max_neighbors, hm.time_horizon_s, hm.radius_padding_m,
+            hm.max_speed_mps, hm.slowdown_dist_m, reward, outcome, discomfort,
+        )
+        success = outcome == _SUCCESS
+        collision = outcome == _COLLISION
+        timeout = outcome == _TIMEOUT
+        terminated = collision | success
+        truncated = timeout
         done = terminated | truncated
         episodes = [self._record(i, bool(success[i]), bool(collision[i]), bool(timeout[i]))
                     for i in np.nonzero(done)[0]]
-        final_obs = self.observe()
-        if np.any(done):
-            if cfg.autoreset:
-                for i in np.nonzero(done)[0]:
-                    self._start_episode(int(i), self._next_episode)
-                    self._next_episode += 1
-                obs = self.observe()
-            else:
-                self.active[done] = False
-                obs = final_obs
+        if np.any(done) and cfg.autoreset:
+            done_idx = np.nonzero(done)[0]
+            last = self._observe(done_idx)  # the finished episodes' final observations
+            new_ids = self._next_episode + np.arange(done_idx.size)
+            self._next_episode += done_idx.size
+            self._start_episodes(done_idx, new_ids)
+            obs = self.observe()
+            final_obs = NavState(**{k: _with_rows(getattr(obs, k), done_idx, getattr(last, k)) for k in _NAV_FIELDS})
         else:
-            obs = final_obs
+            self.active[done] = False
+            obs = final_obs = self.observe()
         info = {"final_obs": final_obs, "episodes": episodes, "active": active}
         return obs, reward, terminated, truncated, info
 
@@ -284,8 +265,13 @@ class KinematicWorld:
 
     def observe(self) -> NavState:
         """NavState of every slot from ground truth (robot-centric, goal-aligned, padded)."""
-        b, n, h = self.config.num_envs, self._n, self._h
-        to_goal = self.robot_goal - self.robot_pos
+        return self._observe(slice(None))
+
+    def _observe(self, rows) -> NavState:
+        robot_pos, robot_goal, robot_vel = self.robot_pos[rows], self.robot_goal[rows], self.robot_vel[rows]
+        human_pos_w, human_vel_w = self.human_pos[rows], self.human_vel[rows]
+        b, n, h = robot_pos.shape[0], self._n, self._h
+        to_goal = robot_goal - robot_pos
         heading = np.arctan2(to_goal[:, 1], to_goal[:, 0])
         c, s = np.cos(heading), np.sin(heading)
 
@@ -299,15 +285,15 @@ class KinematicWorld:
         human_radius = np.zeros((b, h), np.float32)
         mask = np.zeros((b, h), bool)
         if n:
-            human_pos[:, :n] = rot(self.human_pos - self.robot_pos[:, None, :])
-            human_vel[:, :n] = rot(self.human_vel)
-            human_radius[:, :n] = self.human_radius
+            human_pos[:, :n] = rot(human_pos_w - robot_pos[:, None, :])
+            human_vel[:, :n] = rot(human_vel_w)
+            human_radius[:, :n] = self.human_radius[rows]
             mask[:, :n] = True
         return NavState(
             goal_dist=np.linalg.norm(to_goal, axis=1).astype(np.float32),
             v_pref=np.full(b, self.config.v_pref_mps, np.float32),
             robot_radius=np.full(b, self.robot_radius, np.float32),
-            robot_vel=rot(self.robot_vel).astype(np.float32),
+            robot_vel=rot(robot_vel).astype(np.float32),
             goal_heading=heading,
             human_pos=human_pos, human_vel=human_vel, human_radius=human_radius, human_mask=mask,
         )
@@ -319,3 +305,130 @@ class KinematicWorld:
             human_pos=self.human_pos.copy(), human_vel=self.human_vel.copy(), human_goal=self.human_goal.copy(),
             robot_visible=self.robot_visible.copy(), time_s=self.time_s.copy(),
         )
+
+
+_NAV_FIELDS = ("goal_dist", "v_pref", "robot_radius", "robot_vel", "goal_heading",
+               "human_pos", "human_vel", "human_radius", "human_mask")
+
+
+def _with_rows(full: np.ndarray, rows: np.ndarray, values: np.ndarray) -> np.ndarray:
+    out = full.copy()
+    out[rows] = values
+    return out
+
+
+@njit(cache=True)
+def _step_kernel(robot_pos, robot_vel, robot_goal, human_pos, human_vel, human_goal, human_radius, robot_radius,
+                 visible, active, time_s, steps, act, ret, disc_steps, min_dist, path,
+                 dt, timeout_at_s, discomfort_dist, collision_reward, success_reward, discomfort_factor,
+                 step_discount, orca_time_step, neighbor_dist, max_neighbors, time_horizon, radius_padding,
+                 human_max_speed, slowdown_dist, reward, outcome, discomfort):
+    """One CrowdNav step of every active slot, in place (see the module docstring for the order)."""
+    n_scenes, n = human_pos.shape[0], human_pos.shape[1]
+    a_pos = np.empty((n + 1, 2))
+    a_vel = np.empty((n + 1, 2))
+    a_pref = np.zeros((n + 1, 2))
+    a_rad = np.empty(n + 1)
+    a_speed = np.full(n + 1, human_max_speed)
+    a_seen = np.ones(n + 1, np.bool_)
+    new_vel = np.zeros((n + 1, 2))
+    infeasible = np.zeros(n + 1, np.bool_)
+    nb_idx, nb_d2, pt, dr, ppt, pdr, res = scratch(max_neighbors)
+    for b in range(n_scenes):
+        if not active[b]:
+            continue
+        ax, ay = act[b, 0], act[b, 1]
+        # 1. Humans' ORCA from the current state; the robot is agent 0, seen only when visible.
+        a_pos[0, 0], a_pos[0, 1] = robot_pos[b, 0], robot_pos[b, 1]
+        a_vel[0, 0], a_vel[0, 1] = robot_vel[b, 0], robot_vel[b, 1]
+        a_rad[0] = robot_radius + radius_padding
+        a_seen[0] = visible[b]
+        for i in range(n):
+            a_pos[i + 1, 0], a_pos[i + 1, 1] = human_pos[b, i, 0], human_pos[b, i, 1]
+            a_vel[i + 1, 0], a_vel[i + 1, 1] = human_vel[b, i, 0], human_vel[b, i, 1]
+            a_rad[i + 1] = human_radius[b, i] + radius_padding
+            gx = human_goal[b, i, 0] - human_pos[b, i, 0]
+            gy = human_goal[b, i, 1] - human_pos[b, i, 1]
+            d = math.sqrt(gx * gx + gy * gy)
+            if d > slowdown_dist:
+                gx, gy = gx / d, gy / d
+            a_pref[i + 1, 0], a_pref[i + 1, 1] = gx, gy
+        if n > 0:
+            _orca_scene(a_pos, a_vel, a_pref, a_rad, a_speed, a_seen, orca_time_step, neighbor_dist,
+                        max_neighbors, time_horizon, 1, new_vel, infeasible, nb_idx, nb_d2, pt, dr, ppt, pdr, res)
+        # 2. Closest approach during the step: humans at their previous velocities, robot at the action.
+        dmin = np.inf
+        for i in range(n):
+            px = human_pos[b, i, 0] - robot_pos[b, 0]
+            py = human_pos[b, i, 1] - robot_pos[b, 1]
+            sx = (human_vel[b, i, 0] - ax) * dt
+            sy = (human_vel[b, i, 1] - ay) * dt
+            seg = sx * sx + sy * sy
+            t = 0.0 if seg == 0.0 else min(1.0, max(0.0, -(px * sx + py * sy) / seg))
+            cx, cy = px + t * sx, py + t * sy
+            dist = math.sqrt(cx * cx + cy * cy) - human_radius[b, i] - robot_radius
+            dmin = min(dmin, dist)
+        ex, ey = robot_pos[b, 0] + ax * dt, robot_pos[b, 1] + ay * dt
+        gdx, gdy = ex - robot_goal[b, 0], ey - robot_goal[b, 1]
+        reached = math.sqrt(gdx * gdx + gdy * gdy) < robot_radius
+        # 3. Outcome, first match wins.
+        r = 0.0
+        if time_s[b] >= timeout_at_s:
+            outcome[b] = 1
+        elif dmin < 0.0:
+            outcome[b] = 2
+            r = collision_reward
+        elif reached:
+            outcome[b] = 3
+            r = success_reward
+        elif dmin < discomfort_dist:
+            discomfort[b] = True
+            r = (dmin - discomfort_dist) * discomfort_factor
+        reward[b] = r
+        ret[b] += step_discount ** steps[b] * r
+        disc_steps[b] += 1 if discomfort[b] else 0
+        min_dist[b] = min(min_dist[b], dmin)
+        path[b] += math.sqrt(ax * ax + ay * ay) * dt
+        # 4. Everyone moves.
+        robot_pos[b, 0], robot_pos[b, 1] = ex, ey
+        robot_vel[b, 0], robot_vel[b, 1] = ax, ay
+        for i in range(n):
+            human_pos[b, i, 0] += new_vel[i + 1, 0] * dt
+            human_pos[b, i, 1] += new_vel[i + 1, 1] * dt
+            human_vel[b, i, 0], human_vel[b, i, 1] = new_vel[i + 1, 0], new_vel[i + 1, 1]
+        time_s[b] += dt
+        steps[b] += 1
+
+
+@njit(cache=True)
+def _reset_kernel(slots, episode_ids, seed, vis_mode, is_circle, circle_r, square_w, jitter, robot_r, human_r,
+                  clear, max_tries, max_restarts, robot_pos, robot_vel, robot_goal, human_pos, human_vel,
+                  human_goal, human_radius, robot_visible, time_s, steps, ret, disc_steps, min_dist, path):
+    """Place and reset the episodes of `slots`; returns the first slot that could not be placed, or -1."""
+    n = human_pos.shape[1]
+    starts = np.empty((n + 1, 2))
+    goals = np.empty((n + 1, 2))
+    state = np.empty(1, np.uint64)
+    for k in range(slots.shape[0]):
+        s, eid = slots[k], np.uint64(episode_ids[k])
+        key = _episode_key(seed, eid, np.uint64(STREAM_SCENARIO))
+        if not place_crowd(key, is_circle, n, circle_r, square_w, jitter, robot_r, human_r, clear, max_tries,
+                           max_restarts, starts, goals):
+            return s
+        state[0] = _episode_key(seed, eid, np.uint64(STREAM_VISIBILITY))
+        robot_visible[s] = vis_mode == 0 or (vis_mode == 2 and uniform(state) < 0.5)
+        robot_pos[s, 0], robot_pos[s, 1] = starts[0, 0], starts[0, 1]
+        robot_goal[s, 0], robot_goal[s, 1] = goals[0, 0], goals[0, 1]
+        robot_vel[s, 0], robot_vel[s, 1] = 0.0, 0.0
+        for i in range(n):
+            human_pos[s, i, 0], human_pos[s, i, 1] = starts[i + 1, 0], starts[i + 1, 1]
+            human_goal[s, i, 0], human_goal[s, i, 1] = goals[i + 1, 0], goals[i + 1, 1]
+            human_vel[s, i, 0], human_vel[s, i, 1] = 0.0, 0.0
+            human_radius[s, i] = human_r
+        time_s[s] = 0.0
+        steps[s] = 0
+        ret[s] = 0.0
+        disc_steps[s] = 0
+        min_dist[s] = np.inf
+        path[s] = 0.0
+    return -1

@@ -122,108 +122,122 @@ def _lp3(pt, dr, n, begin, radius, res, ppt, pdr):
 
 
 @njit(cache=True)
-def _orca_batch(pos, vel, pref, radii, max_speed, seen, time_step, neighbor_dist, max_neighbors,
-                time_horizon, out, infeasible):
-    """ORCA for B scenes of N agents. `seen[b, j]` False hides agent j from every other agent."""
-    n_scenes, n_agents = pos.shape[0], pos.shape[1]
-    k_max = max(max_neighbors, 1)
-    nb_idx = np.empty(k_max, np.int64)
-    nb_d2 = np.empty(k_max, np.float64)
-    pt = np.empty((k_max, 2), np.float64)
-    dr = np.empty((k_max, 2), np.float64)
-    ppt = np.empty((k_max, 2), np.float64)
-    pdr = np.empty((k_max, 2), np.float64)
-    res = np.empty(2, np.float64)
+def _orca_scene(pos, vel, pref, radii, max_speed, seen, time_step, neighbor_dist, max_neighbors,
+                time_horizon, first, out, infeasible, nb_idx, nb_d2, pt, dr, ppt, pdr, res):
+    """ORCA for the agents first..N-1 of one scene (N, 2); scratch buffers hold max_neighbors rows.
+
+    `seen[j]` False hides agent j from every other agent.
+    """
+    n_agents = pos.shape[0]
     inv_th = 1.0 / time_horizon
     inv_ts = 1.0 / time_step
-    for b in range(n_scenes):
-        for i in range(n_agents):
-            px, py = pos[b, i, 0], pos[b, i, 1]
-            # Neighbour search: RVO2's insertAgentNeighbor, a sorted list that keeps the nearest k.
-            cnt = 0
-            if max_neighbors > 0:
-                range_sq = neighbor_dist * neighbor_dist
-                for j in range(n_agents):
-                    if j == i or not seen[b, j]:
-                        continue
-                    dx = px - pos[b, j, 0]
-                    dy = py - pos[b, j, 1]
-                    d2 = dx * dx + dy * dy
-                    if d2 < range_sq:
-                        if cnt < max_neighbors:
-                            cnt += 1
-                        k = cnt - 1
-                        while k != 0 and d2 < nb_d2[k - 1]:
-                            nb_d2[k] = nb_d2[k - 1]
-                            nb_idx[k] = nb_idx[k - 1]
-                            k -= 1
-                        nb_d2[k] = d2
-                        nb_idx[k] = j
-                        if cnt == max_neighbors:
-                            range_sq = nb_d2[cnt - 1]
-            vx, vy = vel[b, i, 0], vel[b, i, 1]
-            for n in range(cnt):
-                j = nb_idx[n]
-                rpx = pos[b, j, 0] - px
-                rpy = pos[b, j, 1] - py
-                rvx = vx - vel[b, j, 0]
-                rvy = vy - vel[b, j, 1]
-                dist_sq = rpx * rpx + rpy * rpy
-                cr = radii[b, i] + radii[b, j]
-                cr_sq = cr * cr
-                if dist_sq > cr_sq:
-                    # No collision: velocity obstacle truncated at the time horizon.
-                    wx = rvx - inv_th * rpx
-                    wy = rvy - inv_th * rpy
-                    w_len_sq = wx * wx + wy * wy
-                    dot1 = wx * rpx + wy * rpy
-                    if dot1 < 0.0 and dot1 * dot1 > cr_sq * w_len_sq:
-                        # Project on the cut-off circle.
-                        w_len = math.sqrt(w_len_sq)
-                        ux, uy = wx / w_len, wy / w_len
-                        dr[n, 0] = uy
-                        dr[n, 1] = -ux
-                        s = cr * inv_th - w_len
-                        u_x, u_y = s * ux, s * uy
-                    else:
-                        # Project on the legs.
-                        leg = math.sqrt(dist_sq - cr_sq)
-                        if _det(rpx, rpy, wx, wy) > 0.0:
-                            dr[n, 0] = (rpx * leg - rpy * cr) / dist_sq
-                            dr[n, 1] = (rpx * cr + rpy * leg) / dist_sq
-                        else:
-                            dr[n, 0] = -(rpx * leg + rpy * cr) / dist_sq
-                            dr[n, 1] = -(-rpx * cr + rpy * leg) / dist_sq
-                        dot2 = rvx * dr[n, 0] + rvy * dr[n, 1]
-                        u_x = dot2 * dr[n, 0] - rvx
-                        u_y = dot2 * dr[n, 1] - rvy
-                else:
-                    # Collision: project on the cut-off circle of time step.
-                    wx = rvx - inv_ts * rpx
-                    wy = rvy - inv_ts * rpy
-                    w_len = math.sqrt(wx * wx + wy * wy)
-                    if w_len > 0.0:
-                        ux, uy = wx / w_len, wy / w_len
-                    else:  # exactly coincident agents with equal velocity: RVO2 yields NaN here
-                        ux, uy = 1.0, 0.0
+    for i in range(first, n_agents):
+        px, py = pos[i, 0], pos[i, 1]
+        # Neighbour search: RVO2's insertAgentNeighbor, a sorted list that keeps the nearest k.
+        cnt = 0
+        if max_neighbors > 0:
+            range_sq = neighbor_dist * neighbor_dist
+            for j in range(n_agents):
+                if j == i or not seen[j]:
+                    continue
+                dx = px - pos[j, 0]
+                dy = py - pos[j, 1]
+                d2 = dx * dx + dy * dy
+                if d2 < range_sq:
+                    if cnt < max_neighbors:
+                        cnt += 1
+                    k = cnt - 1
+                    while k != 0 and d2 < nb_d2[k - 1]:
+                        nb_d2[k] = nb_d2[k - 1]
+                        nb_idx[k] = nb_idx[k - 1]
+                        k -= 1
+                    nb_d2[k] = d2
+                    nb_idx[k] = j
+                    if cnt == max_neighbors:
+                        range_sq = nb_d2[cnt - 1]
+        vx, vy = vel[i, 0], vel[i, 1]
+        for n in range(cnt):
+            j = nb_idx[n]
+            rpx = pos[j, 0] - px
+            rpy = pos[j, 1] - py
+            rvx = vx - vel[j, 0]
+            rvy = vy - vel[j, 1]
+            dist_sq = rpx * rpx + rpy * rpy
+            cr = radii[i] + radii[j]
+            cr_sq = cr * cr
+            if dist_sq > cr_sq:
+                # No collision: velocity obstacle truncated at the time horizon.
+                wx = rvx - inv_th * rpx
+                wy = rvy - inv_th * rpy
+                w_len_sq = wx * wx + wy * wy
+                dot1 = wx * rpx + wy * rpy
+                if dot1 < 0.0 and dot1 * dot1 > cr_sq * w_len_sq:
+                    # Project on the cut-off circle.
+                    w_len = math.sqrt(w_len_sq)
+                    ux, uy = wx / w_len, wy / w_len
                     dr[n, 0] = uy
                     dr[n, 1] = -ux
-                    s = cr * inv_ts - w_len
+                    s = cr * inv_th - w_len
                     u_x, u_y = s * ux, s * uy
-                pt[n, 0] = vx + 0.5 * u_x
-                pt[n, 1] = vy + 0.5 * u_y
-            ms = max_speed[b, i]
-            fail = _lp2(pt, dr, cnt, ms, pref[b, i, 0], pref[b, i, 1], False, res)
-            infeasible[b, i] = fail < cnt
-            if fail < cnt:
-                _lp3(pt, dr, cnt, fail, ms, res, ppt, pdr)
-            out[b, i, 0] = res[0]
-            out[b, i, 1] = res[1]
+                else:
+                    # Project on the legs.
+                    leg = math.sqrt(dist_sq - cr_sq)
+                    if _det(rpx, rpy, wx, wy) > 0.0:
+                        dr[n, 0] = (rpx * leg - rpy * cr) / dist_sq
+                        dr[n, 1] = (rpx * cr + rpy * leg) / dist_sq
+                    else:
+                        dr[n, 0] = -(rpx * leg + rpy * cr) / dist_sq
+                        dr[n, 1] = -(-rpx * cr + rpy * leg) / dist_sq
+                    dot2 = rvx * dr[n, 0] + rvy * dr[n, 1]
+                    u_x = dot2 * dr[n, 0] - rvx
+                    u_y = dot2 * dr[n, 1] - rvy
+            else:
+                # Collision: project on the cut-off circle of time step.
+                wx = rvx - inv_ts * rpx
+                wy = rvy - inv_ts * rpy
+                w_len = math.sqrt(wx * wx + wy * wy)
+                if w_len > 0.0:
+                    ux, uy = wx / w_len, wy / w_len
+                else:  # exactly coincident agents with equal velocity: RVO2 yields NaN here
+                    ux, uy = 1.0, 0.0
+                dr[n, 0] = uy
+                dr[n, 1] = -ux
+                s = cr * inv_ts - w_len
+                u_x, u_y = s * ux, s * uy
+            pt[n, 0] = vx + 0.5 * u_x
+            pt[n, 1] = vy + 0.5 * u_y
+        ms = max_speed[i]
+        fail = _lp2(pt, dr, cnt, ms, pref[i, 0], pref[i, 1], False, res)
+        infeasible[i] = fail < cnt
+        if fail < cnt:
+            _lp3(pt, dr, cnt, fail, ms, res, ppt, pdr)
+        out[i, 0] = res[0]
+        out[i, 1] = res[1]
+
+
+@njit(cache=True)
+def scratch(max_neighbors):
+    """Scratch buffers for `_orca_scene`: nb_idx, nb_d2, pt, dr, ppt, pdr, res."""
+    k = max(max_neighbors, 1)
+    return (np.empty(k, np.int64), np.empty(k, np.float64), np.empty((k, 2), np.float64),
+            np.empty((k, 2), np.float64), np.empty((k, 2), np.float64), np.empty((k, 2), np.float64),
+            np.empty(2, np.float64))
+
+
+@njit(cache=True)
+def _orca_batch(pos, vel, pref, radii, max_speed, seen, time_step, neighbor_dist, max_neighbors,
+                time_horizon, out, infeasible):
+    """ORCA for B scenes of N agents."""
+    nb_idx, nb_d2, pt, dr, ppt, pdr, res = scratch(max_neighbors)
+    for b in range(pos.shape[0]):
+        _orca_scene(pos[b], vel[b], pref[b], radii[b], max_speed[b], seen[b], time_step, neighbor_dist,
+                    max_neighbors, time_horizon, 0, out[b], infeasible[b], nb_idx, nb_d2, pt, dr, ppt, pdr, res)
 
 
 def _as_array(name: str, value, shape_tail: tuple[int, ...]) -> np.ndarray:
     arr = np.asarray(value, dtype=np.float64)
-    if arr.ndim not in (1 + len(shape_tail), 2 + len(shape_tail)) or arr.shape[arr.ndim - len(shape_tail):] != shape_tail:
+    k = len(shape_tail)
+    if arr.ndim not in (1 + k, 2 + k) or arr.shape[arr.ndim - k:] != shape_tail:
         tail = "".join(f", {d}" for d in shape_tail)
         raise ValueError(f"{name} must have shape (N{tail}) or (B, N{tail}), got {arr.shape}")
     if not np.all(np.isfinite(arr)):

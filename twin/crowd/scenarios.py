@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+from numba import njit
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -78,90 +79,142 @@ class CrowdPlacementError(ValueError):
 
 
 def sample_scenario(config: ScenarioConfig, rng: np.random.Generator) -> Scenario:
-    """Draw one episode's starts and goals with CrowdNav's rules (see the module docstring).
+    """Draw one episode's starts and goals with CrowdNav's rules, keyed by one draw from `rng`."""
+    return _scenario_from_key(config, int(rng.integers(0, 2**63)))
 
-    Where sequential placement jams (no room left for the next human), the crowd is drawn again
-    from scratch, up to ``config.max_restarts`` times, then ``CrowdPlacementError`` is raised.
-    """
-    for _ in range(config.max_restarts + 1):
-        scenario = _try_place(config, rng)
-        if scenario is not None:
-            return scenario
-    kind_advice = (
+
+def episode_scenario(config: ScenarioConfig, seed: int, episode_id: int) -> Scenario:
+    """The scenario of episode `episode_id` of `seed`: the same scene in every world that asks."""
+    return _scenario_from_key(config, episode_key(seed, episode_id, STREAM_SCENARIO))
+
+
+#: Purposes of the per-episode random streams (see `episode_key`).
+STREAM_SCENARIO, STREAM_VISIBILITY = 0, 1
+
+
+def episode_key(seed: int, episode_id: int, stream: int) -> int:
+    """64-bit key of the random stream `stream` of episode `episode_id` of `seed` (SplitMix64 hashing)."""
+    return int(_episode_key(np.uint64(seed % 2**64), np.uint64(episode_id % 2**64), np.uint64(stream)))
+
+
+def _scenario_from_key(config: ScenarioConfig, key: int) -> Scenario:
+    n = config.num_humans
+    starts = np.empty((n + 1, 2))
+    goals = np.empty((n + 1, 2))
+    ok = place_crowd(np.uint64(key), config.kind == "circle", n, config.circle_radius_m, config.square_width_m,
+                     config.circle_jitter_m, config.robot_radius_m, config.human_radius_m, config.spawn_clearance_m,
+                     config.max_tries, config.max_restarts, starts, goals)
+    if not ok:
+        raise placement_error(config)
+    return Scenario(
+        robot_start=starts[0].copy(), robot_goal=goals[0].copy(), robot_radius=config.robot_radius_m,
+        human_start=starts[1:].copy(), human_goal=goals[1:].copy(), human_radius=np.full(n, config.human_radius_m),
+    )
+
+
+def placement_error(config: ScenarioConfig) -> CrowdPlacementError:
+    advice = (
         f"use fewer humans or a larger circle (circle_radius_m={config.circle_radius_m}; CrowdNav's 4 m "
         f"circle jams near 20-24 humans), or lower spawn_clearance_m={config.spawn_clearance_m}"
         if config.kind == "circle"
         else f"use fewer humans or a larger square (square_width_m={config.square_width_m})"
     )
-    raise CrowdPlacementError(
+    return CrowdPlacementError(
         f"could not place {config.num_humans} humans in {config.kind} crossing: "
-        f"{config.max_restarts + 1} attempts of {config.max_tries} draws per human all jammed; {kind_advice}"
+        f"{config.max_restarts + 1} attempts of {config.max_tries} draws per human all jammed; {advice}"
     )
 
 
-_CHUNK = 64  # candidates drawn and checked at once
+# ---------------------------------------------------------------------------------------------
+# Compiled core. Randomness: a SplitMix64 stream per episode (state in a 1-element uint64 array),
+# so a batch of episodes can be placed in one compiled call and each episode's draws depend only
+# on its key, never on the slot or batch it runs in.
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 
 
-def _try_place(config: ScenarioConfig, rng: np.random.Generator) -> Scenario | None:
-    r = config.circle_radius_m
-    n = config.num_humans
-    # Rows 0..k of these arrays are the agents placed so far: the robot first, then the humans.
-    starts = np.empty((n + 1, 2))
-    goals = np.empty((n + 1, 2))
-    radii = np.empty(n + 1)
-    starts[0], goals[0], radii[0] = (0.0, -r), (0.0, r), config.robot_radius_m
-    min_clear = config.human_radius_m + config.spawn_clearance_m
+@njit(cache=True)
+def _mix(z):
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+@njit(cache=True)
+def _episode_key(seed, episode_id, stream):
+    return _mix(_mix(_mix(seed + _GOLDEN) ^ (episode_id + _GOLDEN)) ^ (stream + _GOLDEN))
+
+
+@njit(cache=True)
+def uniform(state):
+    """Next U[0, 1) double of the SplitMix64 stream in `state` (uint64 array of one element)."""
+    state[0] += _GOLDEN
+    return float(_mix(state[0]) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
+@njit(cache=True)
+def _clear_of(x, y, pts, count, robot_r, human_r, clear):
+    """True when (x, y) keeps r_j + human_r + clear from each of the first `count` points."""
+    for j in range(count):
+        limit = (robot_r if j == 0 else human_r) + human_r + clear
+        dx = x - pts[j, 0]
+        dy = y - pts[j, 1]
+        if dx * dx + dy * dy < limit * limit:
+            return False
+    return True
+
+
+@njit(cache=True)
+def place_crowd(key, is_circle, n, r, w, jitter, robot_r, human_r, clear, max_tries, max_restarts, starts, goals):
+    """Fill starts/goals (n+1, 2), row 0 the robot, from the stream `key`; False when every attempt jams."""
+    state = np.empty(1, np.uint64)
+    state[0] = key
+    for _ in range(max_restarts + 1):
+        if _place_once(state, is_circle, n, r, w, jitter, robot_r, human_r, clear, max_tries, starts, goals):
+            return True
+    return False
+
+
+@njit(cache=True)
+def _place_once(state, is_circle, n, r, w, jitter, robot_r, human_r, clear, max_tries, starts, goals):
+    """Sequential CrowdNav placement, draw for draw in CrowdNav's order; False when it jams."""
+    starts[0, 0], starts[0, 1] = 0.0, -r
+    goals[0, 0], goals[0, 1] = 0.0, r
     for i in range(1, n + 1):
-        limit = radii[:i] + min_clear
-        if config.kind == "circle":
-            start = _first_valid(
-                rng, config.max_tries, lambda k: _circle_candidates(config, rng, k),
-                lambda c: _clear(c, starts[:i], limit) & _clear(c, goals[:i], limit),
-            )
-            goal = None if start is None else -start
+        if is_circle:
+            found = False
+            for _ in range(max_tries):
+                angle = uniform(state) * 2.0 * np.pi
+                px = r * np.cos(angle) + (uniform(state) - 0.5) * jitter
+                py = r * np.sin(angle) + (uniform(state) - 0.5) * jitter
+                if _clear_of(px, py, starts, i, robot_r, human_r, clear) and _clear_of(
+                        px, py, goals, i, robot_r, human_r, clear):
+                    found = True
+                    break
+            if not found:
+                return False
+            starts[i, 0], starts[i, 1] = px, py
+            goals[i, 0], goals[i, 1] = -px, -py
         else:
-            sign = -1.0 if rng.random() > 0.5 else 1.0
-            w = config.square_width_m
-            start = _first_valid(
-                rng, config.max_tries,
-                lambda k: np.stack([rng.random(k) * w * 0.5 * sign, (rng.random(k) - 0.5) * w], axis=1),
-                lambda c: _clear(c, starts[:i], limit),
-            )
-            goal = None if start is None else _first_valid(
-                rng, config.max_tries,
-                lambda k: np.stack([rng.random(k) * w * 0.5 * -sign, (rng.random(k) - 0.5) * w], axis=1),
-                lambda c: _clear(c, goals[:i], limit),
-            )
-        if start is None or goal is None:
-            return None
-        starts[i], goals[i], radii[i] = start, goal, config.human_radius_m
-    return Scenario(
-        robot_start=starts[0].copy(), robot_goal=goals[0].copy(), robot_radius=config.robot_radius_m,
-        human_start=starts[1:].copy(), human_goal=goals[1:].copy(), human_radius=radii[1:].copy(),
-    )
-
-
-def _circle_candidates(config: ScenarioConfig, rng: np.random.Generator, k: int) -> np.ndarray:
-    angle = rng.random(k) * 2.0 * np.pi
-    noise = (rng.random((k, 2)) - 0.5) * config.circle_jitter_m
-    r = config.circle_radius_m
-    return np.stack([r * np.cos(angle), r * np.sin(angle)], axis=1) + noise
-
-
-def _clear(candidates: np.ndarray, placed: np.ndarray, limit: np.ndarray) -> np.ndarray:
-    """(K,) True where a candidate keeps at least `limit` from every placed point."""
-    dist = np.linalg.norm(candidates[:, None, :] - placed[None, :, :], axis=-1)
-    return np.all(dist >= limit[None, :], axis=1)
-
-
-def _first_valid(rng, max_tries, draw, valid) -> np.ndarray | None:
-    """The first of up to `max_tries` candidates (drawn in chunks) that passes `valid`."""
-    tried = 0
-    while tried < max_tries:
-        k = min(_CHUNK, max_tries - tried)
-        cand = draw(k)
-        ok = np.nonzero(valid(cand))[0]
-        if ok.size:
-            return cand[ok[0]]
-        tried += k
-    return None
+            sign = -1.0 if uniform(state) > 0.5 else 1.0
+            found = False
+            for _ in range(max_tries):
+                px = uniform(state) * w * 0.5 * sign
+                py = (uniform(state) - 0.5) * w
+                if _clear_of(px, py, starts, i, robot_r, human_r, clear):
+                    found = True
+                    break
+            if not found:
+                return False
+            found = False
+            for _ in range(max_tries):
+                gx = uniform(state) * w * 0.5 * -sign
+                gy = (uniform(state) - 0.5) * w
+                if _clear_of(gx, gy, goals, i, robot_r, human_r, clear):
+                    found = True
+                    break
+            if not found:
+                return False
+            starts[i, 0], starts[i, 1] = px, py
+            goals[i, 0], goals[i, 1] = gx, gy
+    return True
