@@ -8,7 +8,8 @@ test that passes fixed noise gets an exact answer.
 from __future__ import annotations
 
 import importlib
-from typing import Any, Callable, Protocol, runtime_checkable
+from collections.abc import Callable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -40,6 +41,7 @@ class Policy(Protocol):
 _REGISTRY: dict[str, str] = {
     "straight": "policies.baselines:StraightPolicy",
     "orca": "policies.baselines:OrcaPolicy",
+    "teacher_qsm": "policies.teacher.policy:load_teacher",
 }
 
 

@@ -113,7 +113,7 @@ class NavState:
         out[~self.human_mask] = 0.0
         return out
 
-    def select(self, index: np.ndarray) -> "NavState":
+    def select(self, index: np.ndarray) -> NavState:
         """The sub-batch at `index` (a boolean mask or integer indices), as copies."""
         return NavState(**{name: np.array(getattr(self, name)[index]) for name in _FIELDS})
 
