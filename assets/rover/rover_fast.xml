@@ -123,6 +123,6 @@
   </sensor>
 
   <keyframe>
-    <key name="home" qpos="0 0 0.05 1 0 0 0 0 0 0 0"/>
+    <key name="home" qpos="0 0 0.0491 1 0 0 0 0 0 0 0"/>
   </keyframe>
 </mujoco>

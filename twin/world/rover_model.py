@@ -84,6 +84,8 @@ class RoverDesign:
     roller_armature_kg_m2: float = 1e-5
     floor_friction: float = 1.0
     fast_lateral_friction: float = 0.01
+    #: How far the wheels sink into the floor at rest (soft contacts): the home pose starts there.
+    rest_sink_m: float = 0.0009
 
     def __post_init__(self) -> None:
         positive = (
@@ -242,7 +244,7 @@ def rover_xml(
         for wheel in wheel_ids
     )
     nq_wheels = 4 * (1 + num_rollers) if wheels == "rollers" else 4
-    home_qpos = _fmt([0.0, 0.0, r, 1.0, 0.0, 0.0, 0.0] + [0.0] * nq_wheels)
+    home_qpos = _fmt([0.0, 0.0, r - design.rest_sink_m, 1.0, 0.0, 0.0, 0.0] + [0.0] * nq_wheels)
     chassis = inertials["chassis"]
     mast_len = design.lidar_site_z_m - design.chassis_centre_z_m - cz / 2
     return f"""<mujoco model="{model_name}">

@@ -234,7 +234,7 @@ class TwinWorld:
         else:
             yaw = float(self.config.initial_yaw)
         q = self._root_qpos
-        data.qpos[q:q + 3] = [start[0], start[1], 0.0]
+        data.qpos[q:q + 3] = [start[0], start[1], -self.config.scene.design.rest_sink_m]
         data.qpos[q + 3:q + 7] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
         if n:
             data.qpos[self._ped_qpos] = np.asarray(scenario.human_start, dtype=np.float64)
