@@ -1,0 +1,138 @@
+"""The QSM diffusion teacher behind the ``Policy`` protocol, and its checkpoint loader.
+
+``make_policy("teacher_qsm", nfe=100, sampler="ddpm")`` loads the shipped weights
+(``policies/checkpoints/teacher_qsm``) and samples with `nfe` network evaluations per action:
+DDPM ancestral (the training sampler) or DDIM (eta = 0, the probability-flow ODE). The actor
+works in the goal frame on actions normalised by v_pref; :meth:`TeacherPolicy.act` returns
+world-frame velocities in m/s (each axis within v_pref; the world clips the norm).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from policies.checkpoint import CheckpointError, load_checkpoint
+from policies.nets import StateTensors, state_tensors
+from policies.teacher.diffusion import Schedule, ddim_sample, ddpm_sample
+from policies.teacher.model import Actor, TeacherConfig
+from twin.contracts import NavState
+from twin.geometry import world_from_goal
+
+#: The shipped teacher (stem of the .safetensors/.json pair).
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "checkpoints" / "teacher_qsm"
+SAMPLERS = ("ddpm", "ddim")
+
+
+@torch.no_grad()
+def sample_actions(
+    actor: Actor, schedule: Schedule, s: StateTensors, noise: torch.Tensor, *, nfe: int, sampler: str
+) -> torch.Tensor:
+    """Normalised goal-frame actions (B, 2) in [-1, 1]^2; the state is encoded once for all steps."""
+    c = actor.condition(actor.encode(s))
+    table = actor.time_table()
+
+    def eps_fn(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        return actor.eps_from(c, x, t, table)
+
+    if sampler == "ddpm":
+        return ddpm_sample(eps_fn, noise, schedule, nfe)
+    if sampler == "ddim":
+        return ddim_sample(eps_fn, noise, schedule, nfe)
+    raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
+
+
+def draw_noise(shape: tuple[int, ...], generator: Any) -> torch.Tensor:
+    """Standard normal noise of `shape` from a torch.Generator, a numpy Generator or an int seed.
+
+    With generator None the draw comes from a fresh OS-seeded numpy generator (not reproducible).
+    """
+    if isinstance(generator, torch.Generator):
+        return torch.randn(shape, generator=generator)
+    if generator is None or isinstance(generator, (int, np.integer)):
+        generator = np.random.default_rng(generator)
+    if isinstance(generator, np.random.Generator):
+        return torch.from_numpy(generator.standard_normal(shape).astype(np.float32))
+    raise TypeError(f"generator must be a torch.Generator, np.random.Generator or int, got {type(generator).__name__}")
+
+
+class TeacherPolicy:
+    """QSM diffusion policy: ``act(state, generator=..., noise=...)`` -> world-frame m/s (B, 2).
+
+    ``noise`` (B, nfe, 2) (see ``policies.teacher.diffusion``) gives exact, reproducible actions;
+    for DDIM a (B, 2) start sample is accepted as well.
+    """
+
+    name = "teacher_qsm"
+
+    def __init__(
+        self, actor: Actor, *, nfe: int = 100, sampler: str = "ddpm", device: str = "cpu",
+        metadata: dict | None = None,
+    ) -> None:
+        if sampler not in SAMPLERS:
+            raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
+        num_timesteps = actor.config.schedule.num_timesteps
+        if not 1 <= nfe <= num_timesteps:
+            raise ValueError(f"nfe must be in [1, {num_timesteps}], got {nfe}")
+        self.actor = actor.to(device).eval()
+        self.schedule = Schedule(actor.config.schedule, device=device)
+        self.nfe = int(nfe)
+        self.sampler = sampler
+        self.device = device
+        self.metadata = metadata or {}
+
+    def noise_shape(self, batch: int) -> tuple[int, int, int]:
+        return (batch, self.nfe, 2)
+
+    def act_normalised(self, state: NavState, noise: torch.Tensor) -> np.ndarray:
+        """Goal-frame actions divided by v_pref, (B, 2) float32, for explicit noise."""
+        s = state_tensors(state, self.device)
+        x = sample_actions(self.actor, self.schedule, s, noise.to(self.device), nfe=self.nfe, sampler=self.sampler)
+        return x.cpu().numpy()
+
+    def act(
+        self, state: NavState, *, generator: Any = None, noise: np.ndarray | torch.Tensor | None = None
+    ) -> np.ndarray:
+        b = state.batch_size
+        if noise is None:
+            noise_t = draw_noise(self.noise_shape(b), generator)
+        else:
+            noise_t = torch.as_tensor(np.asarray(noise, dtype=np.float32))
+            if self.sampler == "ddim" and noise_t.ndim == 2:
+                noise_t = noise_t[:, None, :]
+            ok = noise_t.ndim == 3 and noise_t.shape[0] == b and noise_t.shape[2] == 2
+            ok = ok and (noise_t.shape[1] == self.nfe or (self.sampler == "ddim" and noise_t.shape[1] >= 1))
+            if not ok:
+                raise ValueError(f"noise must have shape {self.noise_shape(b)}, got {tuple(noise_t.shape)}")
+        x = self.act_normalised(state, noise_t).astype(np.float64)
+        v_goal = x * np.asarray(state.v_pref, dtype=np.float64)[:, None]
+        return world_from_goal(v_goal, np.asarray(state.goal_heading, dtype=np.float64))
+
+
+def actor_from_tensors(tensors: dict[str, torch.Tensor], config: TeacherConfig) -> Actor:
+    """An Actor with the `actor.`-prefixed weights of a checkpoint."""
+    actor = Actor(config)
+    state = {k[len("actor."):]: v for k, v in tensors.items() if k.startswith("actor.")}
+    try:
+        actor.load_state_dict(state, strict=True)
+    except RuntimeError as err:
+        raise CheckpointError(f"checkpoint weights do not match the teacher config: {err}") from err
+    return actor
+
+
+def load_teacher(
+    *, nfe: int = 100, sampler: str = "ddpm", checkpoint: str | os.PathLike | None = None, device: str = "cpu",
+    **unused: Any,
+) -> TeacherPolicy:
+    """Registry factory of ``teacher_qsm``: the shipped (or given) checkpoint as a TeacherPolicy."""
+    if unused:
+        raise TypeError(f"load_teacher got unknown options {sorted(unused)}")
+    tensors, meta = load_checkpoint(checkpoint if checkpoint is not None else DEFAULT_CHECKPOINT)
+    if "teacher_config" not in meta:
+        raise CheckpointError("checkpoint metadata has no 'teacher_config'")
+    actor = actor_from_tensors(tensors, TeacherConfig.from_dict(meta["teacher_config"]))
+    return TeacherPolicy(actor, nfe=nfe, sampler=sampler, device=device, metadata=meta)

@@ -1,0 +1,696 @@
+"""Train the QSM diffusion teacher in the batched kinematic world (one readable cleanrl-style script).
+
+Phases, each resumable after a kill (``--out-dir`` holds resume.safetensors/.json + replay.npz):
+
+1. ``demos``   ORCA (CrowdNav's ORCA robot) drives ``demo_episodes`` episodes; n-step
+               transitions fill the replay buffer.
+2. ``bc``      diffusion behaviour cloning of the demonstrations (denoising loss).
+3. ``critic``  TD3 twin critic fitted on the demonstrations, next actions from the BC policy
+               (10-step DDIM + clipped noise), fast target updates (tau 0.02).
+4. ``online``  online QSM in batched environments: DDPM-100 actions, n-step TD3 critic, actor
+               regressed onto eps - c * grad Qbar / RMS (the denoising/BC term kept), periodic
+               evaluation on fixed seeds, checkpoints, until ``--max-minutes`` of wall-clock.
+
+Example (the shipped teacher)::
+
+    python scripts/train_teacher.py --max-minutes 55 --out-dir runs/teacher \
+        --ship policies/checkpoints/teacher_qsm
+
+A smoke run (seconds): ``python scripts/train_teacher.py --smoke --out-dir runs/teacher_smoke``.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import dataclasses
+import json
+import shlex
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from policies.checkpoint import load_checkpoint, pack, save_checkpoint, unpack
+from policies.nets import EncoderConfig, state_arrays, state_tensors
+from policies.teacher.diffusion import Schedule
+from policies.teacher.model import Actor, TeacherConfig, TwinCritic
+from policies.teacher.policy import TeacherPolicy, sample_actions
+from policies.teacher.qsm import (
+    RunningRMS,
+    bc_loss,
+    critic_loss,
+    next_actions,
+    qsm_actor_loss,
+    soft_update,
+)
+from policies.teacher.replay import NStepAccumulator, ReplayBuffer
+from twin.geometry import goal_from_world, world_from_goal
+
+PHASES = ("demos", "bc", "critic", "online", "done")
+
+
+@dataclass
+class Args:
+    """Arguments of a teacher training run (``--field-name value`` on the command line)."""
+
+    seed: int = 0
+    """master seed; every random stream is spawned from it"""
+    out_dir: str = "runs/teacher"
+    """run folder: metrics CSVs, checkpoints, resume state"""
+    ship: str = ""
+    """if set, the stem (e.g. policies/checkpoints/teacher_qsm) to write the final teacher to"""
+    resume: bool = True
+    """continue from out_dir/resume.* when present"""
+    max_minutes: float = 55.0
+    """wall-clock budget of the whole run (all phases, all resumed segments), minutes"""
+    smoke: bool = False
+    """tiny sizes that finish in seconds (tests)"""
+
+    # world
+    scenario: str = "circle"
+    """training scenario kind: circle or square"""
+    num_humans: int = 5
+    """humans per training scene"""
+    visibility: str = "mixed"
+    """robot visibility of online episodes: visible, invisible or mixed (each episode 50/50)"""
+    demo_visibility: str = "mixed"
+    """robot visibility of the ORCA demonstration episodes"""
+    num_envs: int = 32
+    """parallel environments of online collection"""
+    demo_envs: int = 64
+    """parallel environments of the ORCA demonstrations"""
+
+    # data
+    demo_episodes: int = 2000
+    """ORCA demonstration episodes (paper: 2,000)"""
+    buffer_size: int = 1_000_000
+    """replay capacity, transitions"""
+    n_step: int = 5
+    """n of the n-step returns"""
+    batch_size: int = 256
+    """minibatch size of every update"""
+
+    # warm start
+    bc_updates: int = 8000
+    """diffusion behaviour-cloning updates on the demonstrations"""
+    critic_updates: int = 8000
+    """critic pre-training updates on the demonstrations"""
+    critic_pretrain_tau: float = 0.02
+    """target-network rate while pre-training the critic"""
+
+    # online QSM
+    updates_per_step: int = 1
+    """gradient updates (critic + actor) per vector environment step"""
+    learning_starts_steps: int = 0
+    """online vector steps collected before online updates begin"""
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    tau: float = 0.005
+    """target-network rate online"""
+    q_coef: float = 2.0
+    """c of the actor target eps - c * grad Qbar / RMS"""
+    bc_coef: float = 1.0
+    """weight of the denoising (behaviour-cloning) term in the actor target"""
+    rms_decay: float = 0.99
+    """decay of the running RMS of grad Qbar"""
+    target_ddim_steps: int = 10
+    """DDIM steps of the critic's next action"""
+    target_noise: float = 0.1
+    """std of the TD3 target smoothing noise (normalised action units)"""
+    target_noise_clip: float = 0.2
+    """clip of the TD3 target smoothing noise"""
+    collect_nfe: int = 100
+    """DDPM steps of the behaviour policy online"""
+    grad_clip: float = 10.0
+    """global gradient-norm clip of both optimisers"""
+
+    # logging, evaluation, checkpoints
+    log_every_s: float = 30.0
+    """seconds between rows of metrics.csv"""
+    eval_every_minutes: float = 5.0
+    """minutes between evaluations on fixed seeds"""
+    eval_episodes: int = 100
+    """episodes per visibility of each periodic evaluation"""
+    eval_seed: int = 100_000
+    """first seed of the periodic evaluations (distinct from the 500 test seeds)"""
+    checkpoint_every_minutes: float = 5.0
+    """minutes between resume checkpoints"""
+    final_eval_episodes: int = 500
+    """episodes per visibility of the final evaluation written into the shipped JSON"""
+    final_eval_seed: int = 0
+    """first seed of the final evaluation (the test seeds)"""
+
+    teacher: dict = field(default_factory=dict)
+    """(internal) teacher architecture, filled from TeacherConfig()"""
+
+    def __post_init__(self) -> None:
+        for name in ("visibility", "demo_visibility"):
+            if getattr(self, name) not in ("visible", "invisible", "mixed"):
+                raise ValueError(f"Args.{name} must be visible, invisible or mixed, got {getattr(self, name)!r}")
+        if self.scenario not in ("circle", "square"):
+            raise ValueError(f"Args.scenario must be circle or square, got {self.scenario!r}")
+        if self.smoke:
+            self.demo_episodes = min(self.demo_episodes, 8)
+            self.demo_envs = min(self.demo_envs, 8)
+            self.num_envs = min(self.num_envs, 4)
+            self.bc_updates = min(self.bc_updates, 20)
+            self.critic_updates = min(self.critic_updates, 20)
+            self.batch_size = min(self.batch_size, 32)
+            self.buffer_size = min(self.buffer_size, 5000)
+            self.collect_nfe = min(self.collect_nfe, 5)
+            self.eval_episodes = min(self.eval_episodes, 4)
+            self.final_eval_episodes = min(self.final_eval_episodes, 4)
+            self.max_minutes = min(self.max_minutes, 0.15)
+            self.eval_every_minutes = min(self.eval_every_minutes, 0.05)
+            self.checkpoint_every_minutes = min(self.checkpoint_every_minutes, 0.05)
+            self.log_every_s = min(self.log_every_s, 1.0)
+            if not self.teacher:
+                self.teacher = TeacherConfig(
+                    actor_encoder=EncoderConfig(human_hidden=16, attention_hidden=16, feature_dim=16, embed_dim=32),
+                    critic_encoder=EncoderConfig(human_hidden=16, attention_hidden=16, feature_dim=16, embed_dim=32),
+                    actor_hidden=(32, 32), critic_hidden=(32, 32), time_embed_dim=8,
+                ).to_dict()
+        if not self.teacher:
+            self.teacher = TeacherConfig().to_dict()
+
+
+def parse_args(argv: list[str]) -> Args:
+    """``--name value`` / ``--flag`` / ``--no-flag`` parsing of the Args dataclass fields."""
+    kwargs: dict = {}
+    fields = {f.name: f for f in dataclasses.fields(Args) if f.name != "teacher"}
+    i = 0
+    while i < len(argv):
+        arg = argv[i]
+        if arg in ("-h", "--help"):
+            for f in dataclasses.fields(Args):
+                print(f"--{f.name.replace('_', '-'):28s} {f.default!r}")
+            raise SystemExit(0)
+        if not arg.startswith("--"):
+            raise SystemExit(f"unexpected argument {arg!r}")
+        name = arg[2:].replace("-", "_")
+        if name.startswith("no_") and name[3:] in fields and fields[name[3:]].type in (bool, "bool"):
+            kwargs[name[3:]] = False
+            i += 1
+            continue
+        if name not in fields:
+            raise SystemExit(f"unknown argument {arg!r}")
+        typ = fields[name].type
+        if typ in (bool, "bool"):
+            kwargs[name] = True
+            i += 1
+            continue
+        value = argv[i + 1]
+        kwargs[name] = {"int": int, "float": float, "str": str}.get(typ, str)(value) if isinstance(typ, str) \
+            else typ(value)
+        i += 2
+    return Args(**kwargs)
+
+
+def git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                              cwd=Path(__file__).resolve().parent.parent).stdout.strip()
+    except (subprocess.CalledProcessError, FileNotFoundError):
+        return "unknown"
+
+
+def make_world(args: Args, visibility: str, num_envs: int, num_humans: int | None = None, kind: str | None = None):
+    from twin.crowd.kinematic import KinematicWorld, WorldConfig
+    from twin.crowd.scenarios import ScenarioConfig
+
+    scenario = ScenarioConfig(kind=kind or args.scenario, num_humans=num_humans or args.num_humans)
+    return KinematicWorld(WorldConfig(scenario=scenario, visibility=visibility, num_envs=num_envs, autoreset=True))
+
+
+def eval_config(kind: str, num_humans: int, visibility: str, num_envs: int):
+    from twin.crowd.kinematic import WorldConfig
+    from twin.crowd.scenarios import ScenarioConfig
+
+    return WorldConfig(scenario=ScenarioConfig(kind=kind, num_humans=num_humans), visibility=visibility,
+                       num_envs=num_envs, autoreset=True)
+
+
+def step_discount(v_pref: np.ndarray) -> np.ndarray:
+    """CrowdNav's per-step discount gamma^(dt * v_pref) with gamma 0.9, dt 0.25 s."""
+    return 0.9 ** (0.25 * np.asarray(v_pref, dtype=np.float64))
+
+
+def evaluate_teacher(actor: Actor, *, kind: str, num_humans: int, visibility: str, episodes: int, seed: int,
+                     nfe: int = 100, sampler: str = "ddpm", progress: bool = False) -> dict:
+    """Summary dict of the lead's fixed-seed evaluation for the current actor."""
+    from twin.eval.runner import evaluate
+
+    was_training = actor.training
+    policy = TeacherPolicy(actor, nfe=nfe, sampler=sampler)
+    cfg = eval_config(kind, num_humans, visibility, min(episodes, 100))
+    result = evaluate(policy, cfg, episodes=episodes, seed=seed, progress=progress)
+    actor.train(was_training)
+    return result.summary
+
+
+class Trainer:
+    """All state of a run: networks, optimisers, buffer, RNG streams, counters."""
+
+    def __init__(self, args: Args, argv: list[str]) -> None:
+        self.args = args
+        self.argv = argv
+        self.out = Path(args.out_dir)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.config = TeacherConfig.from_dict(args.teacher)
+        self.schedule = Schedule(self.config.schedule)
+        self.actor = Actor(self.config)
+        self.critic = TwinCritic(self.config)
+        self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=args.actor_lr)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=args.critic_lr)
+        self.rms = RunningRMS(args.rms_decay)
+        self.buffer: ReplayBuffer | None = None
+        seeds = np.random.SeedSequence(args.seed).spawn(4)
+        self.np_sample = np.random.default_rng(seeds[0])  # minibatch indices
+        self.np_world = np.random.default_rng(seeds[1])  # world reset seeds
+        self.torch_loss = torch.Generator().manual_seed(int(seeds[2].generate_state(1)[0]))  # loss noise
+        self.torch_act = torch.Generator().manual_seed(int(seeds[3].generate_state(1)[0]))  # action noise
+        self.phase = "demos"
+        self.phase_updates = 0
+        self.updates = 0
+        self.env_steps = 0
+        self.episodes = 0
+        self.demo_transitions = 0
+        self.elapsed_before = 0.0
+        self.segment_start = time.monotonic()
+        self.last_eval_min = 0.0
+        self.last_ckpt_min = 0.0
+        self.best_score: float | None = None
+        self.recent: list[tuple[str, bool, bool, float]] = []  # (visibility, success, collision, time)
+        self.loss_acc: dict[str, list[float]] = {}
+        self.last_log = 0.0
+
+    # time -------------------------------------------------------------------------------------
+    def minutes(self) -> float:
+        return (self.elapsed_before + time.monotonic() - self.segment_start) / 60.0
+
+    def out_of_time(self) -> bool:
+        return self.minutes() >= self.args.max_minutes
+
+    # resume -----------------------------------------------------------------------------------
+    def save_resume(self) -> None:
+        tree, tensors = pack({
+            "actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
+            "target_critic": self.target_critic.state_dict(), "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(), "torch_loss": self.torch_loss.get_state(),
+            "torch_act": self.torch_act.get_state(),
+        })
+        meta = {
+            "tree": tree, "phase": self.phase, "phase_updates": self.phase_updates, "updates": self.updates,
+            "env_steps": self.env_steps, "episodes": self.episodes, "demo_transitions": self.demo_transitions,
+            "elapsed_s": self.minutes() * 60.0, "last_eval_min": self.last_eval_min, "best_score": self.best_score,
+            "rms": self.rms.state_dict(), "np_sample": self.np_sample.bit_generator.state,
+            "np_world": self.np_world.bit_generator.state, "args": dataclasses.asdict(self.args),
+        }
+        if self.buffer is not None:
+            self.buffer.save(self.out / "replay.npz")
+        save_checkpoint(self.out / "resume", tensors, meta)
+        self.last_ckpt_min = self.minutes()
+
+    def load_resume(self) -> bool:
+        if not (self.out / "resume.json").is_file():
+            return False
+        tensors, meta = load_checkpoint(self.out / "resume")
+        state = unpack(meta["tree"], tensors)
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.target_critic.load_state_dict(state["target_critic"])
+        self.actor_opt.load_state_dict(state["actor_opt"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+        self.torch_loss.set_state(state["torch_loss"])
+        self.torch_act.set_state(state["torch_act"])
+        for name in ("phase", "phase_updates", "updates", "env_steps", "episodes", "demo_transitions",
+                     "last_eval_min", "best_score"):
+            setattr(self, name, meta[name])
+        self.elapsed_before = float(meta["elapsed_s"])
+        self.segment_start = time.monotonic()
+        self.last_ckpt_min = self.minutes()
+        self.rms.load_state_dict(meta["rms"])
+        self.np_sample.bit_generator.state = meta["np_sample"]
+        self.np_world.bit_generator.state = meta["np_world"]
+        if (self.out / "replay.npz").is_file():
+            self._ensure_buffer(self.args.num_humans)
+            self.buffer.load(self.out / "replay.npz")
+        return True
+
+    def _ensure_buffer(self, max_humans: int) -> None:
+        if self.buffer is None:
+            self.buffer = ReplayBuffer(self.args.buffer_size, max_humans)
+
+    def maybe_checkpoint(self) -> None:
+        if self.minutes() - self.last_ckpt_min >= self.args.checkpoint_every_minutes:
+            self.save_resume()
+
+    # logging ----------------------------------------------------------------------------------
+    def log_loss(self, **values: float) -> None:
+        for k, v in values.items():
+            self.loss_acc.setdefault(k, []).append(float(v))
+
+    def write_metrics(self, force: bool = False) -> dict | None:
+        now = time.monotonic()
+        if not force and now - self.last_log < self.args.log_every_s:
+            return None
+        self.last_log = now
+        row = {"minutes": round(self.minutes(), 3), "phase": self.phase, "updates": self.updates,
+               "env_steps": self.env_steps, "episodes": self.episodes, "buffer": len(self.buffer or [])}
+        for vis in ("visible", "invisible"):
+            recs = [r for r in self.recent if r[0] == vis]
+            row[f"train_success_{vis}"] = round(float(np.mean([r[1] for r in recs])), 4) if recs else ""
+            row[f"train_collision_{vis}"] = round(float(np.mean([r[2] for r in recs])), 4) if recs else ""
+        succ_times = [r[3] for r in self.recent if r[1]]
+        row["train_time_to_goal_s"] = round(float(np.mean(succ_times)), 3) if succ_times else ""
+        for k, v in self.loss_acc.items():
+            row[k] = round(float(np.mean(v)), 6)
+        self.loss_acc = {}
+        self.recent = self.recent[-400:]
+        self._append_csv(self.out / "metrics.csv", row)
+        return row
+
+    @staticmethod
+    def _append_csv(path: Path, row: dict) -> None:
+        new = not path.is_file()
+        if not new:
+            with open(path) as f:
+                header = f.readline().strip().split(",")
+            if any(k not in header for k in row):
+                # Columns appear as phases start: rewrite the file with the union of columns.
+                with open(path) as f:
+                    old = list(csv.DictReader(f))
+                header = header + [k for k in row if k not in header]
+                with open(path, "w", newline="") as f:
+                    w = csv.DictWriter(f, fieldnames=header)
+                    w.writeheader()
+                    w.writerows(old)
+        else:
+            header = list(row)
+        with open(path, "a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=header)
+            if new:
+                w.writeheader()
+            w.writerow(row)
+
+    def record_episodes(self, episodes, visibility_of) -> None:
+        for rec in episodes:
+            self.episodes += 1
+            vis = visibility_of(rec)
+            self.recent.append((vis, bool(rec.success), bool(rec.collision),
+                                float(rec.time_to_goal_s) if rec.success else float("nan")))
+
+    # phases -----------------------------------------------------------------------------------
+    def collect_demos(self) -> None:
+        from policies.base import make_policy
+
+        args = self.args
+        world = make_world(args, args.demo_visibility, args.demo_envs)
+        orca = make_policy("orca")
+        obs = world.reset(seed=int(self.np_world.integers(2**31)))
+        self._ensure_buffer(obs.max_humans)
+        acc = NStepAccumulator(args.demo_envs, args.n_step)
+        done_episodes = 0
+        while done_episodes < args.demo_episodes:
+            a_world = np.asarray(orca.act(obs), dtype=np.float64)
+            a_norm = goal_from_world(a_world, obs.goal_heading) / obs.v_pref[:, None]
+            obs, done_episodes = self._env_step(world, acc, obs, a_world, a_norm, done_episodes)
+        self.demo_transitions = len(self.buffer)
+        self.phase, self.phase_updates = "bc", 0
+
+    def _env_step(self, world, acc, obs, a_world, a_norm, done_episodes):
+        state = state_arrays(obs)
+        next_obs, reward, terminated, truncated, info = world.step(a_world)
+        final = state_arrays(info["final_obs"])
+        batch = acc.step(state, np.clip(a_norm, -1.0, 1.0), reward, step_discount(obs.v_pref), terminated,
+                         truncated, state_arrays(next_obs), final)
+        if batch is not None:
+            self.buffer.add(batch)
+        self.env_steps += len(reward)
+        episodes = info.get("episodes", [])
+        self.record_episodes(episodes, lambda r: getattr(r, "visibility", None) or
+                             ("visible" if getattr(r, "robot_visible", True) else "invisible"))
+        return next_obs, done_episodes + len(episodes)
+
+    def _batch(self, limit: int | None = None) -> dict:
+        return self.buffer.sample(self.args.batch_size, self.np_sample, limit=limit).tensors()
+
+    def _step_opt(self, opt: torch.optim.Optimizer, module: torch.nn.Module, loss: torch.Tensor) -> None:
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(module.parameters(), self.args.grad_clip)
+        opt.step()
+
+    def train_bc(self, pbar) -> None:
+        while self.phase_updates < self.args.bc_updates and not self.out_of_time():
+            b = self._batch(limit=self.demo_transitions)
+            loss = bc_loss(self.actor, self.schedule, b["s"], b["a"], self.torch_loss)
+            self._step_opt(self.actor_opt, self.actor, loss)
+            self.phase_updates += 1
+            self.updates += 1
+            self.log_loss(bc_loss=loss.item())
+            self._tick(pbar)
+        if self.phase_updates >= self.args.bc_updates:
+            self.phase, self.phase_updates = "critic", 0
+
+    def critic_update(self, b: dict, tau: float) -> float:
+        a = self.args
+        next_a = next_actions(self.actor, self.schedule, b["next_s"], num_steps=a.target_ddim_steps,
+                              noise_std=a.target_noise, noise_clip=a.target_noise_clip, generator=self.torch_loss)
+        loss, q1 = critic_loss(self.critic, self.target_critic, b["s"], b["a"], b["ret"], b["discount"],
+                               b["next_s"], next_a)
+        self._step_opt(self.critic_opt, self.critic, loss)
+        soft_update(self.target_critic, self.critic, tau)
+        self.log_loss(critic_loss=loss.item(), q_mean=float(q1.mean()))
+        return loss.item()
+
+    def train_critic(self, pbar) -> None:
+        while self.phase_updates < self.args.critic_updates and not self.out_of_time():
+            self.critic_update(self._batch(limit=self.demo_transitions), self.args.critic_pretrain_tau)
+            self.phase_updates += 1
+            self.updates += 1
+            self._tick(pbar)
+        if self.phase_updates >= self.args.critic_updates:
+            self.target_critic.load_state_dict(self.critic.state_dict())
+            self.phase, self.phase_updates = "online", 0
+
+    def actor_update(self, b: dict) -> None:
+        loss, info = qsm_actor_loss(self.actor, self.critic, self.schedule, b["s"], b["a"], self.rms,
+                                    q_coef=self.args.q_coef, bc_coef=self.args.bc_coef, generator=self.torch_loss)
+        self._step_opt(self.actor_opt, self.actor, loss)
+        self.log_loss(actor_loss=info.loss, grad_rms=info.grad_rms, target_shift=info.target_shift)
+
+    def train_online(self, pbar) -> None:
+        args = self.args
+        world = make_world(args, args.visibility, args.num_envs)
+        obs = world.reset(seed=int(self.np_world.integers(2**31)))
+        acc = NStepAccumulator(args.num_envs, args.n_step)
+        steps = 0
+        t_collect = t_update = 0.0
+        while not self.out_of_time():
+            t0 = time.monotonic()
+            s = state_tensors(obs)
+            noise = torch.randn((obs.batch_size, args.collect_nfe, 2), generator=self.torch_act)
+            a_norm = sample_actions(self.actor, self.schedule, s, noise, nfe=args.collect_nfe, sampler="ddpm").numpy()
+            a_world = world_from_goal(a_norm.astype(np.float64) * obs.v_pref[:, None], obs.goal_heading)
+            obs, _ = self._env_step(world, acc, obs, a_world, a_norm, 0)
+            steps += 1
+            t1 = time.monotonic()
+            if steps > args.learning_starts_steps:
+                for _ in range(args.updates_per_step):
+                    b = self._batch()
+                    self.critic_update(b, args.tau)
+                    self.actor_update(b)
+                    self.updates += 1
+                    self.phase_updates += 1
+            t2 = time.monotonic()
+            t_collect += t1 - t0
+            t_update += t2 - t1
+            self.log_loss(collect_ms=1000 * (t1 - t0), update_ms=1000 * (t2 - t1) / max(args.updates_per_step, 1))
+            self._tick(pbar)
+            if self.minutes() - self.last_eval_min >= args.eval_every_minutes:
+                self.periodic_eval()
+
+    # evaluation and checkpoints -----------------------------------------------------------------
+    def periodic_eval(self) -> dict:
+        args = self.args
+        t0 = time.monotonic()
+        row: dict = {"minutes": round(self.minutes(), 3), "updates": self.updates, "episodes": self.episodes,
+                     "env_steps": self.env_steps}
+        for vis in ("visible", "invisible"):
+            summ = evaluate_teacher(self.actor, kind=args.scenario, num_humans=args.num_humans, visibility=vis,
+                                    episodes=args.eval_episodes, seed=args.eval_seed)
+            row[f"success_{vis}"] = summ["success_rate"]["mean"]
+            row[f"collision_{vis}"] = summ["collision_rate"]["mean"]
+            row[f"timeout_{vis}"] = summ["timeout_rate"]["mean"]
+            row[f"time_to_goal_{vis}"] = summ["mean_time_to_goal_s"]["mean"] \
+                if isinstance(summ["mean_time_to_goal_s"], dict) else summ["mean_time_to_goal_s"]
+        row["eval_s"] = round(time.monotonic() - t0, 1)
+        self._append_csv(self.out / "eval.csv", row)
+        score = 0.5 * (row["success_visible"] + row["success_invisible"])
+        times = [float(row[f"time_to_goal_{v}"]) for v in ("visible", "invisible")]
+        times = [t for t in times if np.isfinite(t)]
+        score = score - 1e-3 * (float(np.mean(times)) if times else 25.0)  # ties broken by speed
+        if self.best_score is None or score > self.best_score:
+            self.best_score = score
+            self.save_teacher(self.out / "teacher_best", extra={"periodic_eval": row})
+        self.save_teacher(self.out / "teacher_last", extra={"periodic_eval": row})
+        self.last_eval_min = self.minutes()
+        self.save_resume()
+        tqdm_write(f"eval @ {row['minutes']:.1f} min: " + ", ".join(
+            f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()))
+        return row
+
+    def teacher_metadata(self) -> dict:
+        from policies.nets import FEATURE_SCALE, ROBOT_SCALE
+
+        return {
+            "policy": "teacher_qsm",
+            "teacher_config": self.config.to_dict(),
+            "normalisation": {
+                "joint_feature_scale": list(FEATURE_SCALE), "robot_feature_scale": list(ROBOT_SCALE),
+                "action": "goal-frame velocity divided by v_pref, clipped to the box [-1, 1]^2",
+            },
+            "command": "python " + " ".join(shlex.quote(a) for a in ["scripts/train_teacher.py", *self.argv]),
+            "git_commit": git_commit(),
+            "training": {
+                "wall_clock_minutes": round(self.minutes(), 2), "updates": self.updates,
+                "env_steps": self.env_steps, "episodes": self.episodes, "demo_episodes": self.args.demo_episodes,
+                "demo_transitions": self.demo_transitions, "phase": self.phase,
+                "args": {k: v for k, v in dataclasses.asdict(self.args).items() if k != "teacher"},
+                "torch": torch.__version__,
+            },
+        }
+
+    def save_teacher(self, stem: Path, extra: dict | None = None) -> None:
+        tensors = {f"actor.{k}": v for k, v in self.actor.state_dict().items()}
+        meta = self.teacher_metadata()
+        meta.update(extra or {})
+        save_checkpoint(stem, tensors, meta)
+
+    def _tick(self, pbar) -> None:
+        if pbar is not None:
+            pbar.n = round(self.minutes() * 60.0, 1)
+            pbar.set_postfix_str(f"{self.phase} upd={self.updates} ep={self.episodes}", refresh=False)
+            pbar.update(0)
+        row = self.write_metrics()
+        if row is not None and pbar is not None:
+            keys = [k for k in ("train_success_visible", "train_success_invisible", "bc_loss", "critic_loss",
+                                "q_mean", "actor_loss", "collect_ms", "update_ms") if k in row and row[k] != ""]
+            pbar.write(f"[{row['minutes']:.1f} min {row['phase']}] " + " ".join(f"{k}={row[k]}" for k in keys))
+        self.maybe_checkpoint()
+
+
+def tqdm_write(msg: str) -> None:
+    from tqdm import tqdm
+
+    tqdm.write(msg)
+
+
+def final_evaluation(actor: Actor, args: Args) -> dict:
+    """The shipped numbers: circle crossing with args.num_humans, visible and invisible, NFE 100."""
+    out = {}
+    for vis in ("visible", "invisible"):
+        out[f"{args.scenario}_{args.num_humans}_{vis}_nfe100_ddpm"] = {
+            "episodes": args.final_eval_episodes, "seed": args.final_eval_seed,
+            **evaluate_teacher(actor, kind=args.scenario, num_humans=args.num_humans, visibility=vis,
+                               episodes=args.final_eval_episodes, seed=args.final_eval_seed, progress=True),
+        }
+    return out
+
+
+def main(argv: list[str]) -> None:
+    from tqdm import tqdm
+
+    torch.set_num_threads(1)
+    args = parse_args(argv)
+    trainer = Trainer(args, argv)
+    if args.resume and trainer.load_resume():
+        tqdm.write(f"resumed {args.out_dir} in phase {trainer.phase} at {trainer.minutes():.1f} min")
+    (trainer.out / "args.json").write_text(json.dumps(dataclasses.asdict(args), indent=2) + "\n")
+    pbar = tqdm(total=round(args.max_minutes * 60.0, 1), unit="s", desc="teacher", mininterval=2.0)
+    if trainer.phase == "demos":
+        trainer.collect_demos()
+        trainer.write_metrics(force=True)
+        trainer.save_resume()
+    if trainer.phase == "bc":
+        trainer.train_bc(pbar)
+        trainer.write_metrics(force=True)
+        trainer.save_resume()
+    if trainer.phase == "critic":
+        trainer.train_critic(pbar)
+        trainer.write_metrics(force=True)
+        trainer.save_resume()
+    if trainer.phase == "online":
+        trainer.periodic_eval()
+        trainer.train_online(pbar)
+        trainer.periodic_eval()
+        trainer.phase = "done"
+    trainer.write_metrics(force=True)
+    trainer.save_resume()
+    pbar.close()
+    trainer.save_teacher(trainer.out / "teacher_final")
+    plot_learning_curve(trainer.out / "eval.csv", trainer.out / "learning_curve.png")
+    if args.ship:
+        ship(trainer, args)
+
+
+def plot_learning_curve(eval_csv: Path, png: Path) -> None:
+    """Success rate (periodic fixed-seed evaluation, NFE 100) against training wall-clock minutes."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not eval_csv.is_file():
+        return
+    with open(eval_csv) as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return
+    minutes = [float(r["minutes"]) for r in rows]
+    fig, ax = plt.subplots(figsize=(6.5, 3.8))
+    for vis, color in (("visible", "tab:blue"), ("invisible", "tab:orange")):
+        ax.plot(minutes, [float(r[f"success_{vis}"]) for r in rows], "-o", ms=3, color=color,
+                label=f"success, robot {vis}")
+        ax.plot(minutes, [float(r[f"collision_{vis}"]) for r in rows], ":", color=color, alpha=0.7,
+                label=f"collision, robot {vis}")
+    ax.set_xlabel("training wall-clock, minutes (one CPU core)")
+    ax.set_ylabel("rate")
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="center right")
+    ax.set_title("QSM teacher learning curve (fixed evaluation seeds, NFE 100 DDPM)", fontsize=9)
+    fig.tight_layout()
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png, dpi=120)
+    plt.close(fig)
+
+
+def ship(trainer: Trainer, args: Args) -> None:
+    """Write the final teacher with its 500-seed evaluation to args.ship (e.g. policies/checkpoints/teacher_qsm)."""
+    t0 = time.monotonic()
+    evaluation = final_evaluation(trainer.actor, args)
+    trainer.save_teacher(Path(args.ship), extra={
+        "evaluation": evaluation, "evaluation_wall_clock_minutes": round((time.monotonic() - t0) / 60.0, 2)})
+    tqdm_write(json.dumps(evaluation, indent=2))
+
+
+def load_run_teacher(stem: str | Path) -> Actor:
+    """The actor of a teacher checkpoint written by this script (for scripts and tests)."""
+    from policies.teacher.policy import actor_from_tensors
+
+    tensors, meta = load_checkpoint(stem)
+    return actor_from_tensors(tensors, TeacherConfig.from_dict(meta["teacher_config"]))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

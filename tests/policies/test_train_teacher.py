@@ -1,0 +1,48 @@
+"""A tiny real run of scripts/train_teacher.py: all phases, a loadable checkpoint, resume after it."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+from conftest import random_state
+
+from policies.teacher.policy import load_teacher
+
+SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "train_teacher.py"
+
+
+def _module():
+    spec = importlib.util.spec_from_file_location("train_teacher", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # dataclasses resolve string annotations through sys.modules
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_smoke_run_writes_a_loadable_teacher_and_resumes(tmp_path):
+    mod = _module()
+    out = tmp_path / "run"
+    argv = ["--smoke", "--out-dir", str(out), "--max-minutes", "0.06", "--ship", str(tmp_path / "shipped")]
+    mod.main(argv)
+    for name in ("metrics.csv", "eval.csv", "resume.json", "replay.npz", "teacher_final.json", "learning_curve.png"):
+        assert (out / name).is_file(), name
+    policy = load_teacher(checkpoint=tmp_path / "shipped", nfe=3)
+    meta = policy.metadata
+    assert meta["training"]["updates"] > 0 and meta["training"]["episodes"] > 0
+    assert "scripts/train_teacher.py --smoke" in meta["command"]
+    assert set(meta["evaluation"]) == {"circle_5_visible_nfe100_ddpm", "circle_5_invisible_nfe100_ddpm"}
+    actions = policy.act(random_state(4, 5, np.random.default_rng(0)), generator=np.random.default_rng(1))
+    assert actions.shape == (4, 2) and np.all(np.isfinite(actions))
+    # A second invocation finds the finished run and only re-exports it.
+    updates = json.loads((out / "resume.json").read_text())["updates"]
+    mod.main(["--smoke", "--out-dir", str(out), "--max-minutes", "0.06"])
+    assert json.loads((out / "resume.json").read_text())["updates"] == updates
+
+
+def test_parse_args_types_and_flags():
+    args = _module().parse_args(["--num-envs", "7", "--q-coef", "1.5", "--no-resume", "--visibility", "visible"])
+    assert args.num_envs == 7 and args.q_coef == 1.5 and args.resume is False and args.visibility == "visible"
