@@ -63,11 +63,13 @@ def test_encoder_speed_estimate_matches_update():
     speed = np.array([3.0, -4.0, 5.0, 0.5])
     angles = angles + speed * 0.002
     target = np.array([6.0, 0.0, 5.0, -1.0])
-    a.update_from_encoders(target, angles, np.zeros(0), counts, enc, out)
+    a.reset(counts)
+    a.set_target(target)
+    a.step(angles, np.zeros(4), out)
     measured = (read_counts(angles, enc) - prev) * enc.rad_per_count / 0.002
     np.testing.assert_allclose(measured, speed, atol=enc.rad_per_count / 0.002)
     np.testing.assert_allclose(out, b.update(target, measured), atol=1e-12)
-    np.testing.assert_array_equal(counts, read_counts(angles, enc))
+    np.testing.assert_array_equal(a.counts, read_counts(angles, enc))
 
 
 def test_gains_round_trip(tmp_path):

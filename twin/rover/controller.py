@@ -89,36 +89,59 @@ def _pi_update(target, measured, integral, kp, ki, kff, torque_limit, speed_limi
         _pi(i, target[i], measured[i], integral, kp, ki, kff, torque_limit, speed_limit, dt, out)
 
 
+# Packed controller state (one float64 array, so the compiled physics loop takes few arguments):
+# the last encoder counts, the integrals and the targets of the four wheels.
+COUNTS, INTEGRAL, TARGET = slice(0, 4), slice(4, 8), slice(8, 12)
+#: Packed parameters: kp, ki, kff, torque limit, speed limit, dt, counts per radian.
+NUM_PARAMS = 7
+
+
 @numba.njit(cache=True)
-def _encoder_pi_update(
-    angles, noise, counts, counts_per_rad, target, integral, kp, ki, kff, torque_limit, speed_limit, dt, out
-):
-    for i in range(target.shape[0]):
+def encoder_pi_step(angles, noise, state, params, out):
+    """One physics-rate step: read the encoders, estimate speeds, write torques into `out` (4,).
+
+    `angles` (4,) true wheel angles (rad); `noise` (4,) count noise or an empty array; `state`
+    and `params` packed as above. Callable from other compiled code.
+    """
+    kp, ki, kff, torque_limit, speed_limit, dt, counts_per_rad = (
+        params[0], params[1], params[2], params[3], params[4], params[5], params[6]
+    )
+    integral = state[4:8]
+    for i in range(4):
         new = count(angles[i], counts_per_rad, noise[i] if noise.shape[0] else 0.0)
-        measured = (new - counts[i]) / (counts_per_rad * dt)
-        counts[i] = new
-        _pi(i, target[i], measured, integral, kp, ki, kff, torque_limit, speed_limit, dt, out)
+        measured = (new - state[i]) / (counts_per_rad * dt)
+        state[i] = new
+        _pi(i, state[8 + i], measured, integral, kp, ki, kff, torque_limit, speed_limit, dt, out)
 
 
 class WheelController:
-    """Four PI speed loops; `update` returns the motor torques (N m) for one physics step."""
+    """Four PI speed loops with their encoder speed estimate (see the module docstring)."""
 
-    def __init__(self, config: WheelControllerConfig, dt_s: float, num_wheels: int = 4):
+    def __init__(self, config: WheelControllerConfig, dt_s: float, encoder: EncoderConfig = EncoderConfig()):
         if not (dt_s > 0.0):
             raise ValueError(f"dt_s must be positive, got {dt_s!r}")
         self.config = config
+        self.encoder = encoder
         self.dt_s = float(dt_s)
-        self._integral = np.zeros(num_wheels)
-        self._torque = np.zeros(num_wheels)
+        self.state = np.zeros(12)
+        self._torque = np.zeros(4)
         g = config.gains
-        self._args = (
+        self.params = np.array([
             g.kp_nm_s_per_rad, g.ki_nm_per_rad, g.kff_nm_s_per_rad,
-            config.torque_limit_nm, config.speed_limit_rad_s, self.dt_s,
-        )
+            config.torque_limit_nm, config.speed_limit_rad_s, self.dt_s, 1.0 / encoder.rad_per_count,
+        ])
+        self._args = tuple(self.params[:6])
 
-    def reset(self) -> None:
-        self._integral[:] = 0.0
+    def reset(self, counts: np.ndarray | None = None) -> None:
+        """Zero integrals and targets; `counts` (4,) are the encoder readings now."""
+        self.state[:] = 0.0
+        if counts is not None:
+            self.state[COUNTS] = counts
         self._torque[:] = 0.0
+
+    def set_target(self, target_rad_s: np.ndarray) -> None:
+        """Wheel speed targets (4,) rad/s for the following physics steps."""
+        self.state[TARGET] = target_rad_s
 
     def update(self, target_rad_s: np.ndarray, measured_rad_s: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Torques (4,) for target and measured wheel speeds (4,) rad/s, written into `out` if given.
@@ -126,29 +149,19 @@ class WheelController:
         Passing the simulator's control buffer as `out` is how the twin applies them.
         """
         out = self._torque if out is None else out
-        _pi_update(target_rad_s, measured_rad_s, self._integral, *self._args, out)
+        _pi_update(np.asarray(target_rad_s, float), np.asarray(measured_rad_s, float), self.state[INTEGRAL],
+                   *self._args, out)
         return out
 
-    def update_from_encoders(
-        self,
-        target_rad_s: np.ndarray,
-        wheel_angles_rad: np.ndarray,
-        noise_counts: np.ndarray,
-        counts: np.ndarray,
-        encoder: EncoderConfig,
-        out: np.ndarray,
-    ) -> None:
-        """Read the encoders, estimate speeds from the count increments and write torques into `out`.
+    def step(self, wheel_angles_rad: np.ndarray, noise_counts: np.ndarray, out: np.ndarray) -> None:
+        """Encoder read + PI for the current targets; torques into `out` (the simulator's controls)."""
+        encoder_pi_step(wheel_angles_rad, noise_counts, self.state, self.params, out)
 
-        `counts` (4,) float holds the previous readings and is updated in place; `noise_counts` is
-        this reading's count noise (4,) or an empty array. This is the physics-rate entry point:
-        one compiled call per step.
-        """
-        _encoder_pi_update(
-            wheel_angles_rad, noise_counts, counts, 1.0 / encoder.rad_per_count, target_rad_s,
-            self._integral, *self._args, out,
-        )
+    @property
+    def counts(self) -> np.ndarray:
+        """(4,) the last encoder readings (integer-valued floats), a copy."""
+        return self.state[COUNTS].copy()
 
     @property
     def integral(self) -> np.ndarray:
-        return self._integral.copy()
+        return self.state[INTEGRAL].copy()

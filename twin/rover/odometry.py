@@ -7,9 +7,10 @@ world frame the estimate was started in.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from twin.geometry import wrap_angle
 from twin.rover.encoders import EncoderConfig
 from twin.rover.kinematics import MecanumGeometry, forward_kinematics
 
@@ -37,13 +38,14 @@ class WheelOdometry:
         counts = np.asarray(counts, dtype=np.int64)
         dtheta = (counts - self._last_counts) * self.encoder.rad_per_count
         self._last_counts = counts.copy()
-        dx, dy, dyaw = forward_kinematics(dtheta, self.geometry)
+        delta = forward_kinematics(dtheta, self.geometry)
+        dx, dy, dyaw = float(delta[0]), float(delta[1]), float(delta[2])
         yaw_mid = self._pose[2] + 0.5 * dyaw
-        c, s = np.cos(yaw_mid), np.sin(yaw_mid)
+        c, s = math.cos(yaw_mid), math.sin(yaw_mid)
         self._pose[0] += c * dx - s * dy
         self._pose[1] += s * dx + c * dy
-        self._pose[2] = float(wrap_angle(self._pose[2] + dyaw))
-        self._vel_robot = np.array([dx, dy, dyaw]) / dt_s
+        self._pose[2] = (self._pose[2] + dyaw + math.pi) % (2.0 * math.pi) - math.pi  # wrap to [-pi, pi)
+        self._vel_robot = delta / dt_s
         return self._pose.copy()
 
     @property

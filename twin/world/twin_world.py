@@ -26,11 +26,12 @@ from twin.crowd.humans import HumanModel
 from twin.crowd.scenarios import Scenario
 from twin.rover.controller import GAINS_FILE, WheelController, WheelControllerConfig, load_gains
 from twin.rover.encoders import EncoderConfig, draw_noise, read_counts
-from twin.rover.kinematics import WHEEL_NAMES, inverse_kinematics
+from twin.rover.kinematics import WHEEL_NAMES, wheel_matrix
 from twin.rover.odometry import WheelOdometry
 from twin.world.pedestrians import CrowdDriver, pedestrian_name
 from twin.world.rover_model import ASSET_DIR
 from twin.world.scene import ROVER_PREFIX, SceneConfig, compile_scene
+from twin.world.stepper import run_physics
 
 CALIBRATION_FILE = ASSET_DIR / "calibration.json"
 
@@ -75,6 +76,8 @@ class TwinWorldConfig:
     wheel_radius_m: float | None = None
     #: Heading at reset: toward the goal ("goal") or a fixed yaw in rad.
     initial_yaw: str | float = "goal"
+    #: Run the physics-rate loop compiled (twin.world.stepper); False runs the same loop in Python.
+    compiled_loop: bool = True
 
     def __post_init__(self) -> None:
         dt = self.scene.physics_dt_s
@@ -151,6 +154,7 @@ class TwinWorld:
         if radius is None:
             radius = calibrated_wheel_radius(config.scene.wheels, config.scene.num_rollers)
         self.geometry = geometry if radius is None else geometry.with_wheel_radius(radius)
+        self._ik = wheel_matrix(self.geometry)  # inverse kinematics, cached: it runs every step
         controller = config.controller
         if controller is None:
             controller = WheelControllerConfig(
@@ -158,7 +162,7 @@ class TwinWorld:
                 torque_limit_nm=design.motor_torque_limit_nm,
                 speed_limit_rad_s=design.motor_speed_limit_rad_s,
             )
-        self.controller = WheelController(controller, config.scene.physics_dt_s)
+        self.controller = WheelController(controller, config.scene.physics_dt_s, config.encoder)
         self.odometry = WheelOdometry(self.geometry, config.encoder)
         self.crowd = CrowdDriver(config.human_model, config.robot_visible)
         self.model: mujoco.MjModel | None = None
@@ -199,6 +203,7 @@ class TwinWorld:
             [[model.actuator(f"{pedestrian_name(i)}_{a}_velocity").id for a in "xy"] for i in range(n)], dtype=int
         ).reshape(n, 2)
         self._geom_kind, self._geom_ped = self._classify_geoms(model, n)
+        self._reportable = self._geom_kind > 0
 
     @staticmethod
     def _classify_geoms(model: mujoco.MjModel, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -240,14 +245,14 @@ class TwinWorld:
             data.qpos[self._ped_qpos] = np.asarray(scenario.human_start, dtype=np.float64)
         mujoco.mj_forward(model, data)
         self.crowd.reset(scenario.human_goal, scenario.human_radius, scenario.robot_radius)
-        self.controller.reset()
         seeds = np.random.SeedSequence(seed).spawn(1)
         self._encoder_rng = np.random.default_rng(seeds[0])
         self._target = np.zeros(4)
         self._steps = 0
         self._failure = None
-        self._prev_counts = self._read_encoders().astype(np.float64)
-        self.odometry.reset(np.array([start[0], start[1], yaw]), self._prev_counts)
+        counts = self._read_encoders()
+        self.controller.reset(counts)
+        self.odometry.reset(np.array([start[0], start[1], yaw]), counts)
         self._update_crowd()
         self._last = TwinStep(
             truth=self.ground_truth(), odometry_pose_world=self.odometry.pose_world,
@@ -281,29 +286,29 @@ class TwinWorld:
         if self._failure is not None:
             return self._last
         model, data = self.model, self.data
-        self._target = inverse_kinematics(np.array([command.vx, command.vy, command.wz]), self.geometry)
+        self._target = self._ik @ np.array([command.vx, command.vy, command.wz], dtype=np.float64)
         if not np.all(np.isfinite(self._target)):
             return self._fail(f"non-finite command {command}")
         duration = self.config.step_s if duration_s is None else float(duration_s)
         k = _multiple_of(duration, self.config.scene.physics_dt_s, "step_s")
         crowd_every = self.config.crowd_substeps
-        encoder = self.config.encoder
-        noise = draw_noise(encoder, self._encoder_rng, (k, 4))
-        no_noise = np.zeros(0)
-        counts = self._prev_counts
-        target, ctrl, angle = self._target, self._ctrl, self._wheel_angle
-        control = self.controller.update_from_encoders
-        step_physics = mujoco.mj_step
-        for i in range(k):
-            if self._steps % crowd_every == 0 and self._steps > 0:
+        noise = draw_noise(self.config.encoder, self._encoder_rng, (k, 4))
+        noise = np.zeros((k, 4)) if noise is None else noise
+        self.controller.set_target(self._target)
+        done = 0
+        while done < k:
+            # Split at crowd steps: ORCA runs between physics steps, on the current state.
+            n = min(k - done, crowd_every - self._steps % crowd_every)
+            run_physics(model, data, n, self._wheel_angle, noise[done:done + n],
+                        self.controller, self._ctrl, self.config.compiled_loop)
+            done += n
+            self._steps += n
+            if self._steps % crowd_every == 0:
                 self._update_crowd()
-            control(target, angle, no_noise if noise is None else noise[i], counts, encoder, ctrl)
-            step_physics(model, data)
-            self._steps += 1
         cause = self._divergence()
         if cause is not None:
             return self._fail(cause)
-        self.odometry.update(self._prev_counts, duration)
+        self.odometry.update(self.controller.counts, duration)
         self._last = TwinStep(
             truth=self.ground_truth(), odometry_pose_world=self.odometry.pose_world,
             odometry_vel_robot=self.odometry.velocity_robot, contacts=self.contacts(),
@@ -313,14 +318,15 @@ class TwinWorld:
     def _divergence(self) -> str | None:
         data = self.data
         warnings = data.warning.number
-        if np.any(warnings):
+        if warnings.any():
             hits = [
                 f"{mujoco.mjtWarning(i).name} x{int(warnings[i])} (info {int(data.warning.lastinfo[i])})"
                 for i in np.flatnonzero(warnings)
             ]
             return "MuJoCo warning: " + ", ".join(hits)
+        # NaN and inf survive a sum: one cheap test per array on the common, healthy path.
         for name in ("qpos", "qvel", "qacc"):
-            if not np.all(np.isfinite(getattr(data, name))):
+            if not math.isfinite(getattr(data, name).sum()):
                 return f"non-finite {name}"
         return None
 
@@ -343,23 +349,23 @@ class TwinWorld:
         """The true state now, as copies."""
         data = self.data
         q, v = self._root_qpos, self._root_qvel
-        w, x, y, z = data.qpos[q + 3:q + 7]
-        yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-        rot = np.empty(9)
-        mujoco.mju_quat2Mat(rot, data.qpos[q + 3:q + 7])
-        omega_world = rot.reshape(3, 3) @ data.qvel[v + 3:v + 6]
-        vel_world = np.array([data.qvel[v], data.qvel[v + 1], omega_world[2]])
+        x, y, _, qw, qx, qy, qz = data.qpos[q:q + 7].tolist()
+        vx, vy, _, wx, wy, wz = data.qvel[v:v + 6].tolist()
+        yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        # World yaw rate: third row of the body rotation matrix times the body-frame angular velocity.
+        yaw_rate = (
+            2.0 * (qx * qz - qw * qy) * wx + 2.0 * (qy * qz + qw * qx) * wy + (1.0 - 2.0 * (qx * qx + qy * qy)) * wz
+        )
         c, s = math.cos(yaw), math.sin(yaw)
-        vel_robot = np.array([c * vel_world[0] + s * vel_world[1], -s * vel_world[0] + c * vel_world[1], vel_world[2]])
         return GroundTruth(
             time_s=float(data.time),
-            robot_pose_world=np.array([data.qpos[q], data.qpos[q + 1], yaw]),
-            robot_vel_world=vel_world,
-            robot_vel_robot=vel_robot,
-            wheel_speeds_rad_s=np.array(self._wheel_speed),
-            wheel_torques_nm=np.array(self._ctrl),
-            human_pos_world=np.array(data.qpos[self._ped_qpos]),
-            human_vel_world=np.array(data.qvel[self._ped_qvel]),
+            robot_pose_world=np.array([x, y, yaw]),
+            robot_vel_world=np.array([vx, vy, yaw_rate]),
+            robot_vel_robot=np.array([c * vx + s * vy, -s * vx + c * vy, yaw_rate]),
+            wheel_speeds_rad_s=self._wheel_speed.copy(),
+            wheel_torques_nm=self._ctrl.copy(),
+            human_pos_world=data.qpos[self._ped_qpos],
+            human_vel_world=data.qvel[self._ped_qvel],
         )
 
     def contacts(self) -> tuple[Contact, ...]:
@@ -367,9 +373,12 @@ class TwinWorld:
         data, model = self.data, self.model
         if data.ncon == 0:
             return ()
-        geom = np.stack([data.contact.geom1, data.contact.geom2], axis=1)
+        geom = data.contact.geom
+        reportable = self._reportable[geom]
+        keep = np.flatnonzero(reportable[:, 0] & reportable[:, 1])
+        if len(keep) == 0:
+            return ()
         kinds = self._geom_kind[geom]
-        keep = np.flatnonzero(np.all(kinds > 0, axis=1))
         out = []
         force = np.zeros(6)
         for i in keep:
