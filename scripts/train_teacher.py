@@ -68,7 +68,7 @@ class Args:
     """if set, the stem (e.g. policies/checkpoints/teacher_qsm) to write the final teacher to"""
     resume: bool = True
     """continue from out_dir/resume.* when present"""
-    max_minutes: float = 55.0
+    max_minutes: float = 56.0
     """wall-clock budget of the whole run (all phases, all resumed segments), minutes"""
     smoke: bool = False
     """tiny sizes that finish in seconds (tests)"""
@@ -106,7 +106,7 @@ class Args:
     """target-network rate while pre-training the critic"""
 
     # online QSM
-    updates_per_step: int = 1
+    updates_per_step: int = 2
     """gradient updates (critic + actor) per vector environment step"""
     learning_starts_steps: int = 0
     """online vector steps collected before online updates begin"""
@@ -136,7 +136,7 @@ class Args:
     """seconds between rows of metrics.csv"""
     eval_every_minutes: float = 5.0
     """minutes between evaluations on fixed seeds"""
-    eval_episodes: int = 100
+    eval_episodes: int = 150
     """episodes per visibility of each periodic evaluation"""
     eval_seed: int = 100_000
     """first seed of the periodic evaluations (distinct from the 500 test seeds)"""
@@ -676,11 +676,26 @@ def plot_learning_curve(eval_csv: Path, png: Path) -> None:
 
 
 def ship(trainer: Trainer, args: Args) -> None:
-    """Write the final teacher with its 500-seed evaluation to args.ship (e.g. policies/checkpoints/teacher_qsm)."""
+    """Write the selected teacher with its 500-seed evaluation to args.ship (e.g. policies/checkpoints/teacher_qsm).
+
+    The selected weights are those of the best periodic evaluation (seeds from args.eval_seed, not
+    the test seeds), or the final weights when no evaluation ran.
+    """
+    from policies.teacher.policy import actor_from_tensors
+
+    selection = {"weights": "final"}
+    best = trainer.out / "teacher_best"
+    if (best.with_name(best.name + ".json")).is_file():
+        tensors, meta = load_checkpoint(best)
+        trainer.actor.load_state_dict(actor_from_tensors(tensors, trainer.config).state_dict())
+        selection = {"weights": "best periodic evaluation", "periodic_eval": meta.get("periodic_eval"),
+                     "rule": "max mean success (visible, invisible) - 1e-3 * mean time to goal, "
+                             f"{args.eval_episodes} episodes per visibility from seed {args.eval_seed}"}
     t0 = time.monotonic()
     evaluation = final_evaluation(trainer.actor, args)
     trainer.save_teacher(Path(args.ship), extra={
-        "evaluation": evaluation, "evaluation_wall_clock_minutes": round((time.monotonic() - t0) / 60.0, 2)})
+        "selection": selection, "evaluation": evaluation,
+        "evaluation_wall_clock_minutes": round((time.monotonic() - t0) / 60.0, 2)})
     tqdm_write(json.dumps(evaluation, indent=2))
 
 

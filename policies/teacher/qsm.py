@@ -7,7 +7,7 @@ against grad Q makes the reverse chain climb Q. Here the target keeps the denois
 (behaviour-cloning) term of the buffer action beside the Q-score and normalises the gradient by
 its running RMS, so one coefficient works whatever the reward scale:
 
-    eps_theta(s, x_t, t)  ->  eps - c * g,    g = grad_x Qbar(s, x_t) / RMS(grad Qbar)
+    eps_theta(s, x_t, t)  ->  eps - c * g,    g = grad_x Qbar(s, x_t) / RMS(|grad Qbar|)
 
 with ``x_t = sqrt(alpha_bar) a + sqrt(1 - alpha_bar) eps`` and a from the replay buffer.
 """
@@ -25,7 +25,7 @@ from policies.teacher.model import Actor, TwinCritic
 
 
 class RunningRMS:
-    """Exponential moving RMS of a tensor's entries (one scalar), with bias correction."""
+    """Exponential moving RMS of the norm of row vectors (one scalar), with bias correction."""
 
     def __init__(self, decay: float = 0.99) -> None:
         if not 0.0 < decay < 1.0:
@@ -35,8 +35,8 @@ class RunningRMS:
         self.count = 0
 
     def update(self, x: torch.Tensor) -> float:
-        """Fold the mean square of `x` in and return the current RMS."""
-        self.mean_square = self.decay * self.mean_square + (1.0 - self.decay) * float(x.pow(2).mean())
+        """Fold the mean squared norm of the rows of `x` (B, D) in and return the current RMS norm."""
+        self.mean_square = self.decay * self.mean_square + (1.0 - self.decay) * float(x.pow(2).sum(-1).mean())
         self.count += 1
         return self.value
 

@@ -89,8 +89,8 @@ def test_running_rms():
     rms = RunningRMS(0.9)
     assert rms.value == 1.0
     for _ in range(50):
-        rms.update(torch.full((10,), 3.0))
-    assert abs(rms.value - 3.0) < 1e-6
+        rms.update(torch.full((10, 2), 3.0))
+    assert abs(rms.value - 3.0 * 2**0.5) < 1e-6
     other = RunningRMS()
     other.load_state_dict(rms.state_dict())
     assert other.value == rms.value
