@@ -2,7 +2,7 @@
 
 Run from the repository root: ``python scripts/make_assets.py``. Writes ``assets/rover/assets/*.stl``,
 ``assets/rover/assets/inertials.json``, ``assets/rover/rover.xml`` (roller wheels) and
-``assets/rover/rover_fast.xml`` (capsule wheels). The scene files include these and are static.
+``assets/rover/rover_fast.xml`` (capsule wheels) and the scenes ``scene.xml``/``scene_fast.xml``.
 Masses come from ``RoverDesign``; each part's inertia is that of its mesh at uniform density.
 """
 
@@ -23,6 +23,7 @@ from twin.world.rover_model import (
     RoverDesign,
     roller_length_m,
     rover_xml,
+    scene_xml,
 )
 
 LIDAR_BASE_M = (0.05, 0.05, 0.045)  # Hokuyo UST-20LX: 50 x 50 x 70 mm overall
@@ -167,6 +168,8 @@ def build(design: RoverDesign, asset_dir: Path) -> dict:
     (mesh_dir / "inertials.json").write_text(json.dumps(inertials, indent=2) + "\n")
     (asset_dir / "rover.xml").write_text(rover_xml("rollers", DEFAULT_NUM_ROLLERS, design, inertials))
     (asset_dir / "rover_fast.xml").write_text(rover_xml("fast", DEFAULT_NUM_ROLLERS, design, inertials))
+    (asset_dir / "scene.xml").write_text(scene_xml("rollers", DEFAULT_NUM_ROLLERS, design))
+    (asset_dir / "scene_fast.xml").write_text(scene_xml("fast", DEFAULT_NUM_ROLLERS, design))
     return inertials
 
 

@@ -33,7 +33,7 @@
           <geom type="box" contype="4" conaffinity="24"/>
         </default>
         <default class="roller_collision">
-          <geom type="sphere" size="0.02" contype="2" conaffinity="0"
+          <geom type="sphere" size="0.02" contype="0" conaffinity="0"
                 condim="3" friction="1 0.005 0.0001"/>
         </default>
         <default class="fast_wheel_collision">

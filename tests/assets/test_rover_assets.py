@@ -15,6 +15,7 @@ from twin.world.rover_model import (
     INERTIALS_FILE,
     RoverDesign,
     rover_xml,
+    scene_xml,
 )
 from twin.world.scene import ArenaConfig, SceneConfig, compile_scene
 
@@ -107,6 +108,20 @@ def test_lidar_site_at_scan_height():
 def test_shipped_xml_is_generated_from_design():
     assert (ASSET_DIR / "rover.xml").read_text() == rover_xml("rollers", DEFAULT_NUM_ROLLERS)
     assert (ASSET_DIR / "rover_fast.xml").read_text() == rover_xml("fast", DEFAULT_NUM_ROLLERS)
+    assert (ASSET_DIR / "scene.xml").read_text() == scene_xml("rollers", DEFAULT_NUM_ROLLERS)
+    assert (ASSET_DIR / "scene_fast.xml").read_text() == scene_xml("fast", DEFAULT_NUM_ROLLERS)
+
+
+def test_wheels_touch_only_the_floor():
+    for wheels, model in composed_models():
+        data = mujoco.MjData(model)
+        data.qpos[2] = -RoverDesign().rest_sink_m
+        mujoco.mj_forward(model, data)
+        names = {tuple(sorted((model.geom(int(c.geom1)).name, model.geom(int(c.geom2)).name)))
+                 for c in data.contact[: data.ncon]}
+        wheel_pairs = [pair for pair in names if any("roller" in n or "wheel" in n for n in pair)]
+        assert len(wheel_pairs) >= 4, (wheels, names)
+        assert all(pair[0] == "floor" for pair in wheel_pairs), wheel_pairs
 
 
 def test_mass_and_inertia_from_meshes():
@@ -128,7 +143,7 @@ def test_footprint_fits_training_radius():
     mujoco.mj_resetDataKeyframe(model, data, 0)
     mujoco.mj_forward(model, data)
     for g in range(model.ngeom):
-        if model.geom(g).name.endswith("_collision") and model.geom_contype[g]:
+        if model.geom(g).name.endswith("_collision"):
             # Every collision geom (roller spheres, bumper box corners) stays within the footprint.
             centre = data.geom_xpos[g][:2]
             reach = np.linalg.norm(centre) + (model.geom_size[g, 0] if model.geom_type[g] == 2 else 0.0)

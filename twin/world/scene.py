@@ -8,7 +8,6 @@ from dataclasses import dataclass
 import mujoco
 from dm_control import mjcf
 
-from twin.rover.kinematics import WHEEL_NAMES
 from twin.world.pedestrians import PedestrianConfig, add_pedestrians
 from twin.world.rover_model import (
     ASSET_DIR,
@@ -22,6 +21,7 @@ from twin.world.rover_model import (
     WHEEL_MODELS,
     RoverDesign,
     rover_xml,
+    wheel_floor_pairs,
 )
 
 ROVER_PREFIX = "rover/"
@@ -119,13 +119,10 @@ def build_scene(config: SceneConfig) -> mjcf.RootElement:
         key.remove()
     frame = arena.worldbody.attach(rover)
     frame.add("freejoint", name=ROVER_ROOT_JOINT)
-    if config.wheels == "fast":
-        lateral = config.design.fast_lateral_friction
-        for wheel in WHEEL_NAMES:
-            arena.contact.add(
-                "pair", name=f"{wheel}_wheel_floor", geom1=rover.find("geom", f"{wheel}_wheel_collision"),
-                geom2=floor, condim=3, friction=[lateral, config.design.floor_friction, 0.005, 1e-4, 1e-4],
-            )
+    for name, geom, friction in wheel_floor_pairs(config.wheels, config.num_rollers, config.design):
+        arena.contact.add(
+            "pair", name=name, geom1=rover.find("geom", geom), geom2=floor, condim=3, friction=list(friction)
+        )
     add_pedestrians(arena, config.num_pedestrians, config.pedestrians)
     return arena
 
