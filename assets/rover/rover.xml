@@ -37,7 +37,7 @@
                 condim="3" friction="1 0.005 0.0001"/>
         </default>
         <default class="fast_wheel_collision">
-          <geom type="capsule" size="0.05 0.01" contype="0" conaffinity="0"/>
+          <geom type="capsule" size="0.05 0.05" contype="0" conaffinity="0"/>
         </default>
       </default>
       <default class="wheel">

@@ -39,7 +39,7 @@
                 condim="3" friction="1 0.005 0.0001"/>
         </default>
         <default class="fast_wheel_collision">
-          <geom type="capsule" size="0.05 0.01" contype="0" conaffinity="0"/>
+          <geom type="capsule" size="0.05 0.05" contype="0" conaffinity="0"/>
         </default>
       </default>
       <default class="wheel">
@@ -73,31 +73,31 @@
       <site name="imu" pos="0 0 0.015" size="0.01" group="2"/>
       <geom name="front_left_hub_visual" class="hub_visual" pos="0.17 0.18 0"/>
       <geom name="front_left_rollers_visual" class="rollers_static_visual" pos="0.17 0.18 0" mesh="rollers_ring_m"/>
-      <body name="front_left_wheel" pos="0.17 0.18 0" zaxis="1 1 0">
+      <body name="front_left_wheel" pos="0.17 0.18 0" zaxis="0.705834 0.705834 0.059964">
         <inertial pos="0 0 0" mass="0.56" diaginertia="0.0002351 0.0002351 0.000344901"/>
         <joint name="front_left_wheel_joint" class="wheel"/>
-        <geom name="front_left_wheel_collision" class="fast_wheel_collision"/>
+        <geom name="front_left_wheel_collision" class="fast_wheel_collision" pos="0 0 0.05"/>
       </body>
       <geom name="front_right_hub_visual" class="hub_visual" pos="0.17 -0.18 0"/>
       <geom name="front_right_rollers_visual" class="rollers_static_visual" pos="0.17 -0.18 0" mesh="rollers_ring_p"/>
-      <body name="front_right_wheel" pos="0.17 -0.18 0" zaxis="-1 1 0">
+      <body name="front_right_wheel" pos="0.17 -0.18 0" zaxis="-0.705834 0.705834 0.059964">
         <inertial pos="0 0 0" mass="0.56" diaginertia="0.0002351 0.0002351 0.000344901"/>
         <joint name="front_right_wheel_joint" class="wheel"/>
-        <geom name="front_right_wheel_collision" class="fast_wheel_collision"/>
+        <geom name="front_right_wheel_collision" class="fast_wheel_collision" pos="0 0 0.05"/>
       </body>
       <geom name="rear_left_hub_visual" class="hub_visual" pos="-0.17 0.18 0"/>
       <geom name="rear_left_rollers_visual" class="rollers_static_visual" pos="-0.17 0.18 0" mesh="rollers_ring_p"/>
-      <body name="rear_left_wheel" pos="-0.17 0.18 0" zaxis="-1 1 0">
+      <body name="rear_left_wheel" pos="-0.17 0.18 0" zaxis="-0.705834 0.705834 0.059964">
         <inertial pos="0 0 0" mass="0.56" diaginertia="0.0002351 0.0002351 0.000344901"/>
         <joint name="rear_left_wheel_joint" class="wheel"/>
-        <geom name="rear_left_wheel_collision" class="fast_wheel_collision"/>
+        <geom name="rear_left_wheel_collision" class="fast_wheel_collision" pos="0 0 0.05"/>
       </body>
       <geom name="rear_right_hub_visual" class="hub_visual" pos="-0.17 -0.18 0"/>
       <geom name="rear_right_rollers_visual" class="rollers_static_visual" pos="-0.17 -0.18 0" mesh="rollers_ring_m"/>
-      <body name="rear_right_wheel" pos="-0.17 -0.18 0" zaxis="1 1 0">
+      <body name="rear_right_wheel" pos="-0.17 -0.18 0" zaxis="0.705834 0.705834 0.059964">
         <inertial pos="0 0 0" mass="0.56" diaginertia="0.0002351 0.0002351 0.000344901"/>
         <joint name="rear_right_wheel_joint" class="wheel"/>
-        <geom name="rear_right_wheel_collision" class="fast_wheel_collision"/>
+        <geom name="rear_right_wheel_collision" class="fast_wheel_collision" pos="0 0 0.05"/>
       </body>
     </body>
   </worldbody>

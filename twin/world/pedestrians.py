@@ -28,7 +28,9 @@ class PedestrianConfig:
     kv_n_s_per_m: float = 2000.0
     #: The most a pedestrian pushes (N), e.g. into the rover.
     force_limit_n: float = 700.0
-    collide_with_each_other: bool = True
+    #: Off by default, as in the kinematic training world, where ORCA alone keeps humans apart
+    #: (and saves broadphase work); the rover and walls always collide with pedestrians.
+    collide_with_each_other: bool = False
     rgba: tuple[float, float, float, float] = (0.85, 0.55, 0.2, 1.0)
 
     def __post_init__(self) -> None:

@@ -86,6 +86,8 @@ class RoverDesign:
     roller_armature_kg_m2: float = 1e-5
     floor_friction: float = 1.0
     fast_lateral_friction: float = 0.01
+    fast_capsule_half_length_m: float = 0.05
+    fast_capsule_tilt_rad: float = 0.06
     #: How far the wheels sink into the floor at rest (soft contacts): the home pose starts there.
     rest_sink_m: float = 0.0009
 
@@ -219,7 +221,10 @@ def rover_xml(
             )
         else:
             # Omni-equivalent axle b with b x z = a, a = (1, s)/sqrt(2) the roller axis at the contact.
-            b_axis = (-sign, 1.0, 0.0)
+            # Tilted up by fast_capsule_tilt_rad so that only the lower end sphere, centred on the
+            # wheel centre, touches the floor: one contact per wheel instead of two.
+            tilt = design.fast_capsule_tilt_rad
+            b_axis = (-sign * math.cos(tilt) / math.sqrt(2.0), math.cos(tilt) / math.sqrt(2.0), math.sin(tilt))
             spin = inertials["fast_wheel"]
             parts.append(
                 f'      <geom name="{wheel}_hub_visual" class="hub_visual" pos="{_fmt(pos)}"/>\n'
@@ -228,7 +233,8 @@ def rover_xml(
                 f'      <body name="{wheel}_wheel" pos="{_fmt(pos)}" zaxis="{_fmt(b_axis)}">\n'
                 f'        <inertial pos="0 0 0" mass="{spin["mass"]:.6g}" diaginertia="{_fmt(spin["diaginertia"])}"/>\n'
                 f'        <joint name="{wheel}_wheel_joint" class="wheel"/>\n'
-                f'        <geom name="{wheel}_wheel_collision" class="fast_wheel_collision"/>\n'
+                f'        <geom name="{wheel}_wheel_collision" class="fast_wheel_collision" '
+                f'pos="0 0 {design.fast_capsule_half_length_m:.6g}"/>\n'
                 "      </body>\n"
             )
 
@@ -288,7 +294,7 @@ def rover_xml(
                 condim="3" friction="{design.floor_friction:.6g} 0.005 0.0001"/>
         </default>
         <default class="fast_wheel_collision">
-          <geom type="capsule" size="{r:.6g} {design.wheel_width_m / 4:.6g}" contype="0" conaffinity="0"/>
+          <geom type="capsule" size="{r:.6g} {design.fast_capsule_half_length_m:.6g}" contype="0" conaffinity="0"/>
         </default>
       </default>
       <default class="wheel">

@@ -155,6 +155,8 @@ class TwinWorld:
             radius = calibrated_wheel_radius(config.scene.wheels, config.scene.num_rollers)
         self.geometry = geometry if radius is None else geometry.with_wheel_radius(radius)
         self._ik = wheel_matrix(self.geometry)  # inverse kinematics, cached: it runs every step
+        self._default_substeps = config.substeps
+        self._crowd_every = config.crowd_substeps
         controller = config.controller
         if controller is None:
             controller = WheelControllerConfig(
@@ -289,9 +291,12 @@ class TwinWorld:
         self._target = self._ik @ np.array([command.vx, command.vy, command.wz], dtype=np.float64)
         if not np.all(np.isfinite(self._target)):
             return self._fail(f"non-finite command {command}")
-        duration = self.config.step_s if duration_s is None else float(duration_s)
-        k = _multiple_of(duration, self.config.scene.physics_dt_s, "step_s")
-        crowd_every = self.config.crowd_substeps
+        if duration_s is None:
+            duration, k = self.config.step_s, self._default_substeps
+        else:
+            duration = float(duration_s)
+            k = _multiple_of(duration, self.config.scene.physics_dt_s, "step_s")
+        crowd_every = self._crowd_every
         noise = draw_noise(self.config.encoder, self._encoder_rng, (k, 4))
         noise = np.zeros((k, 4)) if noise is None else noise
         self.controller.set_target(self._target)
@@ -299,15 +304,16 @@ class TwinWorld:
         while done < k:
             # Split at crowd steps: ORCA runs between physics steps, on the current state.
             n = min(k - done, crowd_every - self._steps % crowd_every)
-            run_physics(model, data, n, self._wheel_angle, noise[done:done + n],
-                        self.controller, self._ctrl, self.config.compiled_loop)
-            done += n
-            self._steps += n
+            taken, diverged = run_physics(
+                model, data, n, self._wheel_angle, noise[done:done + n], self.controller, self._ctrl,
+                self.config.compiled_loop,
+            )
+            done += taken
+            self._steps += taken
+            if diverged:
+                return self._fail(self._divergence() or "diverged")
             if self._steps % crowd_every == 0:
                 self._update_crowd()
-        cause = self._divergence()
-        if cause is not None:
-            return self._fail(cause)
         self.odometry.update(self.controller.counts, duration)
         self._last = TwinStep(
             truth=self.ground_truth(), odometry_pose_world=self.odometry.pose_world,
