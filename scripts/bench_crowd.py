@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from twin.crowd.humans import HumanModel, preferred_velocity
+from twin.crowd.humans import preferred_velocity
 from twin.crowd.kinematic import KinematicWorld, WorldConfig
 from twin.crowd.orca import compute_velocities
 from twin.crowd.scenarios import ScenarioConfig, sample_scenario
@@ -48,7 +48,42 @@ def crowd_state(n, rng, batch=None):
     return pos, vel, pref, np.full(shape, 0.31), np.ones(shape)
 
 
-def bench_orca(n, repeats):
+NATIVE_SRC = Path(__file__).parent / "native" / "rvo2_dostep_bench.cpp"
+
+
+def build_native_rvo2() -> Path | None:
+    """Compile the C++ doStep timer against the libRVO (2.0.3, release) that the pyrvo wheel ships."""
+    import shutil
+    import site
+    import subprocess
+    import tempfile
+
+    prefix = next((Path(p) for p in site.getsitepackages() if (Path(p) / "include/RVO/RVO.h").exists()), None)
+    if prefix is None or shutil.which("g++") is None:
+        return None
+    exe = Path(tempfile.mkdtemp()) / "rvo2_dostep_bench"
+    cmd = ["g++", "-O3", "-std=c++17", str(NATIVE_SRC), f"-I{prefix / 'include'}", f"-L{prefix / 'lib64'}", "-lRVO",
+           f"-Wl,-rpath,{prefix / 'lib64'}", "-o", str(exe)]
+    return exe if subprocess.run(cmd, capture_output=True).returncode == 0 else None
+
+
+def native_rvo2_us(exe: Path | None, batch, repeats) -> float:
+    """Median native RVO2 doStep time per scene (us) on the scenes of `batch`, or NaN without a build."""
+    import subprocess
+
+    if exe is None:
+        return float("nan")
+    pos, vel, pref, rad, spd = batch
+    b, n = rad.shape
+    rows = [f"{b} {n} {repeats}"] + [
+        " ".join(f"{v:.9g}" for v in (*pos[k, i], *vel[k, i], *pref[k, i], rad[k, i], spd[k, i]))
+        for k in range(b) for i in range(n)
+    ]
+    out = subprocess.run([str(exe)], input="\n".join(rows), capture_output=True, text=True, check=True)
+    return float(out.stdout.strip())
+
+
+def bench_orca(n, repeats, native_exe=None):
     import pyrvo
 
     rng = np.random.default_rng(n)
@@ -75,8 +110,10 @@ def bench_orca(n, repeats):
             sim.set_agent_velocity(i, tuple(single[1][i]))
 
     t_rvo = median_time(rvo_step, repeats, 200) - median_time(rvo_reset_only, repeats, 200)
+    native = native_rvo2_us(native_exe, batch, repeats)
     return {"agents": n, "ours_single_us": t_single * 1e6, "ours_batched_us_per_scene": t_batch * 1e6,
-            "pyrvo_dostep_us": t_rvo * 1e6}
+            "pyrvo_dostep_us": t_rvo * 1e6, "native_rvo2_dostep_us_per_scene": native,
+            "batched_speedup_vs_native_rvo2": native / (t_batch * 1e6)}
 
 
 class CrowdNavStyleEnv:
@@ -151,7 +188,7 @@ class CrowdNavStyleEnv:
 def bench_world(n, repeats, batch=256):
     world = KinematicWorld(WorldConfig(scenario=ScenarioConfig(num_humans=n), num_envs=batch,
                                        visibility="visible"))
-    obs = world.reset(seed=0)
+    world.reset(seed=0)
     action = np.zeros((batch, 2))
     action[:, 1] = 1.0  # straight at the goal: the scenes start at (0,-4) with goals at (0,4)
     t_batch = median_time(lambda: world.step(action), repeats, 20)
@@ -170,20 +207,24 @@ def main():
     parser.add_argument("--out", type=Path, default=Path("results/crowd/bench_crowd.json"))
     parser.add_argument("--repeats", type=int, default=7)
     args = parser.parse_args()
-    orca = [bench_orca(n, args.repeats) for n in (5, 10, 20, 30)]
+    native_exe = build_native_rvo2()
+    orca = [bench_orca(n, args.repeats, native_exe) for n in (5, 10, 20, 30)]
     world = [bench_world(n, args.repeats) for n in (5, 20)]
-    print(f"{'N':>3} {'ours single us':>15} {'ours batched us/scene':>22} {'pyrvo doStep us':>16}")
+    print(f"{'N':>3} {'ours single us':>15} {'ours batched us/scene':>22} {'pyrvo doStep us':>16} "
+          f"{'native RVO2 doStep us':>22}")
     for r in orca:
         print(f"{r['agents']:>3} {r['ours_single_us']:>15.2f} {r['ours_batched_us_per_scene']:>22.2f} "
-              f"{r['pyrvo_dostep_us']:>16.2f}")
+              f"{r['pyrvo_dostep_us']:>16.2f} {r['native_rvo2_dostep_us_per_scene']:>22.2f}")
     print(f"{'humans':>6} {'ours steps/s':>13} {'CrowdNav-style steps/s':>23} {'speedup':>8}")
     for r in world:
         print(f"{r['humans']:>6} {r['ours_steps_per_s']:>13.0f} {r['crowdnav_style_pyrvo_steps_per_s']:>23.0f} "
               f"{r['speedup_vs_crowdnav_style']:>8.1f}")
     result = {
         "machine": machine_info(),
-        "method": "median of repeated runs; ORCA: one doStep-equivalent on a fixed mid-flight circle-crossing "
-                  "scene (pyrvo time excludes its set-state calls); world: KinematicWorld.step with B=256 "
+        "method": "median of repeated runs; ORCA: one doStep-equivalent on fixed mid-flight circle-crossing "
+                  "scenes (pyrvo time excludes its set-state calls; native: scripts/native/rvo2_dostep_bench.cpp "
+                  "built with g++ -O3 against the pyrvo wheel's libRVO 2.0.3 release build, timed in C++ over the "
+                  "same 256 scenes as ours, set-state time subtracted); world: KinematicWorld.step with B=256 "
                   "slots vs a pure-Python CrowdNav-style loop with one pyrvo simulator per human",
         "design_reference": {"rvo2_O3_dostep_us": {"5": 0.5, "10": 2.4, "20": 10, "30": 19},
                              "crowdnav_env_steps_per_s": {"5": 7600, "20": 335},
