@@ -93,6 +93,7 @@ def time_world(config: TwinWorldConfig, pedestrians: int, sim_seconds: float, re
         rtfs.append(steps * STEP_S / wall)
     return {
         "steps_per_s": statistics.median(rates), "real_time_factor": statistics.median(rtfs),
+        "steps_per_s_best": max(rates), "real_time_factor_best": max(rtfs),
         "cpu_steps_per_s": statistics.median(cpu_rates), "runs": repeats, "sim_seconds_per_run": sim_seconds,
         "physics_failures": failures,
     }
@@ -110,6 +111,21 @@ def tracking(wheels: str, num_rollers: int = DEFAULT_NUM_ROLLERS, wheel_radius_m
     return {"tracking_error": max(errors.values()), "tracking_errors": errors}
 
 
+def ripple(config: TwinWorldConfig, speed_mps: float = 0.6) -> dict:
+    """Ride quality straight ahead: speed ripple (std / mean) and chassis height peak-to-peak (mm)."""
+    world = TwinWorld(config)
+    world.reset(empty_scenario(), seed=0)
+    command = Command(vx=speed_mps, vy=0.0)
+    speeds, heights = [], []
+    for _ in range(round(2.0 / config.step_s)):
+        out = world.step(command)
+        if out.truth.time_s > 1.0:
+            speeds.append(out.truth.robot_vel_robot[0])
+            heights.append(float(world.data.qpos[2]))
+    return {"speed_ripple": float(np.std(speeds) / np.mean(speeds)),
+            "height_ripple_mm": 1000.0 * float(np.ptp(heights))}
+
+
 def roller_study(sim_seconds: float, repeats: int) -> list[dict]:
     rows = []
     for n in ROLLER_COUNTS:
@@ -122,6 +138,8 @@ def roller_study(sim_seconds: float, repeats: int) -> list[dict]:
             "tracking_error_uncalibrated": nominal["tracking_error"], "tracking_error": calibrated["tracking_error"],
             "tracking_errors": calibrated["tracking_errors"], "steps_per_s_20_pedestrians": speed["steps_per_s"],
             "real_time_factor_20_pedestrians": speed["real_time_factor"],
+            "steps_per_s_20_pedestrians_best": speed["steps_per_s_best"],
+            **ripple(replace(world_config("rollers", n, wheel_radius_m=calibrated_radius), step_s=0.002)),
         })
         print(json.dumps(rows[-1]))
     return rows

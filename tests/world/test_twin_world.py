@@ -180,3 +180,14 @@ def test_steps_report_physics_time():
     world.reset(empty_scenario(), seed=0)
     out = world.step(Command(vx=0.1, vy=0.0), duration_s=0.05)
     assert out.truth.time_s == pytest.approx(0.05)
+
+
+@pytest.mark.heavy
+@pytest.mark.parametrize("num_rollers", list(range(8, 21)))
+def test_every_roller_count_tracks_after_calibration(num_rollers):
+    from twin.world.calibration import calibrate_wheel_radius, tracking_errors
+
+    cfg = TwinWorldConfig(scene=SceneConfig(num_rollers=num_rollers))
+    radius = calibrate_wheel_radius(cfg)
+    errors = tracking_errors(replace(cfg, wheel_radius_m=radius))
+    assert max(errors.values()) < 0.05, errors
