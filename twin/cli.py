@@ -24,6 +24,7 @@ def eval_cmd(
     seed: int = typer.Option(0, help="Base seed: episode k uses default_rng([seed, k])."),
     out: Path | None = typer.Option(None, help="Write summary.json and episodes.csv here."),
     nfe: int | None = typer.Option(None, min=1, help="Function evaluations per action (learned policies)."),
+    sampler: str | None = typer.Option(None, help="Diffusion sampler of the teacher: 'ddpm' or 'ddim' (ODE)."),
     batch_size: int = typer.Option(256, min=1, help="Episodes simulated in parallel."),
     circle_radius: float = typer.Option(4.0, help="Circle crossing radius, m."),
     square_width: float = typer.Option(20.0, help="Square crossing side, m."),
@@ -41,7 +42,7 @@ def eval_cmd(
         raise typer.BadParameter(f"unknown world {world!r}; available: kinematic", param_hint="--world")
     if scenario not in ("circle", "square"):
         raise typer.BadParameter(f"scenario must be 'circle' or 'square', got {scenario!r}", param_hint="--scenario")
-    options = {} if nfe is None else {"nfe": nfe}
+    options = {k: v for k, v in (("nfe", nfe), ("sampler", sampler)) if v is not None}
     try:
         pol = make_policy(policy, **options)
         cfg = WorldConfig(
@@ -49,7 +50,7 @@ def eval_cmd(
                                     square_width_m=square_width),
             visibility="invisible" if invisible else "visible",
         )
-    except (ValueError, TypeError) as exc:
+    except (ValueError, TypeError, OSError) as exc:  # bad options, bad config, unreadable checkpoint
         raise typer.BadParameter(str(exc)) from exc
     result = evaluate(pol, cfg, episodes=episodes, seed=seed, batch_size=batch_size, progress=progress)
     resolved = {
