@@ -63,40 +63,68 @@ def machine() -> dict:
     }
 
 
-def world_config(wheels: str, num_rollers: int = DEFAULT_NUM_ROLLERS, **kw) -> TwinWorldConfig:
-    return TwinWorldConfig(scene=SceneConfig(wheels=wheels, num_rollers=num_rollers), step_s=STEP_S, **kw)
+def world_config(
+    wheels: str, num_rollers: int = DEFAULT_NUM_ROLLERS, physics_dt_s: float = 0.002, **kw
+) -> TwinWorldConfig:
+    scene = SceneConfig(wheels=wheels, num_rollers=num_rollers, physics_dt_s=physics_dt_s)
+    return TwinWorldConfig(scene=scene, step_s=STEP_S, **kw)
 
 
-def time_world(config: TwinWorldConfig, pedestrians: int, sim_seconds: float, repeats: int, seed: int = 0) -> dict:
-    """Median physics steps/s and real-time factor of `repeats` runs of `sim_seconds`."""
-    world = TwinWorld(config)
-    if pedestrians:
-        scenario = sample_scenario(ScenarioConfig(kind="circle", num_humans=pedestrians), np.random.default_rng(seed))
-    else:
-        scenario = replace(empty_scenario(), robot_start=np.array([0.0, -4.0]), robot_goal=np.array([0.0, 4.0]))
-    command = Command(vx=0.5, vy=0.0, wz=0.0)  # the reset heading points at the goal
-    world.reset(scenario, seed=seed)
-    world.step(command)  # compile the controller kernel outside the timing
-    steps = round(sim_seconds / STEP_S)
-    rates, rtfs, cpu_rates, failures = [], [], [], []
-    for r in range(repeats):
-        world.reset(scenario, seed=seed + r)
+class TimedWorld:
+    """One benchmark configuration: a world, its scenario, and the timings of its runs."""
+
+    def __init__(self, config: TwinWorldConfig, pedestrians: int, seed: int = 0):
+        self.config, self.seed = config, seed
+        self.world = TwinWorld(config)
+        if pedestrians:
+            rng = np.random.default_rng(seed)
+            self.scenario = sample_scenario(ScenarioConfig(kind="circle", num_humans=pedestrians), rng)
+        else:
+            start, goal = np.array([0.0, -4.0]), np.array([0.0, 4.0])
+            self.scenario = replace(empty_scenario(), robot_start=start, robot_goal=goal)
+        self.command = Command(vx=0.5, vy=0.0, wz=0.0)  # the reset heading points at the goal
+        self.world.reset(self.scenario, seed=seed)
+        self.world.step(self.command)  # compile the physics loop outside the timing
+        self.rates, self.rtfs, self.cpu_rates, self.failures = [], [], [], []
+
+    def run(self, sim_seconds: float) -> None:
+        steps = round(sim_seconds / STEP_S)
+        self.world.reset(self.scenario, seed=self.seed + len(self.rates))
         t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(steps):
-            out = world.step(command)
+            out = self.world.step(self.command)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         if out.failure is not None:
-            failures.append(out.failure.cause)
-        physics_steps = steps * config.substeps
-        rates.append(physics_steps / wall)
-        cpu_rates.append(physics_steps / cpu)
-        rtfs.append(steps * STEP_S / wall)
-    return {
-        "steps_per_s": statistics.median(rates), "real_time_factor": statistics.median(rtfs),
-        "steps_per_s_best": max(rates), "real_time_factor_best": max(rtfs),
-        "cpu_steps_per_s": statistics.median(cpu_rates), "runs": repeats, "sim_seconds_per_run": sim_seconds,
-        "physics_failures": failures,
-    }
+            self.failures.append(out.failure.cause)
+        physics_steps = steps * self.config.substeps
+        self.rates.append(physics_steps / wall)
+        self.cpu_rates.append(physics_steps / cpu)
+        self.rtfs.append(steps * STEP_S / wall)
+
+    def summary(self, sim_seconds: float) -> dict:
+        return {
+            "steps_per_s": statistics.median(self.rates), "real_time_factor": statistics.median(self.rtfs),
+            "steps_per_s_best": max(self.rates), "real_time_factor_best": max(self.rtfs),
+            "cpu_steps_per_s": statistics.median(self.cpu_rates), "runs": len(self.rates),
+            "sim_seconds_per_run": sim_seconds, "physics_failures": self.failures,
+        }
+
+
+def time_worlds(configs: list[tuple[TwinWorldConfig, int]], sim_seconds: float, repeats: int) -> list[dict]:
+    """Median (and best) physics steps/s and real-time factor per configuration.
+
+    Runs are interleaved across configurations (run r of every configuration, then run r + 1) so
+    that a passing load on the machine spreads over all of them instead of skewing one.
+    """
+    timed = [TimedWorld(config, n) for config, n in configs]
+    for _ in range(repeats):
+        for t in timed:
+            t.run(sim_seconds)
+    return [t.summary(sim_seconds) for t in timed]
+
+
+def time_world(config: TwinWorldConfig, pedestrians: int, sim_seconds: float, repeats: int) -> dict:
+    return time_worlds([(config, pedestrians)], sim_seconds, repeats)[0]
 
 
 def calibrate(roller_counts: list[int]) -> dict[str, float]:
@@ -106,8 +134,11 @@ def calibrate(roller_counts: list[int]) -> dict[str, float]:
     return radii
 
 
-def tracking(wheels: str, num_rollers: int = DEFAULT_NUM_ROLLERS, wheel_radius_m: float | None = None) -> dict:
-    errors = tracking_errors(world_config(wheels, num_rollers, wheel_radius_m=wheel_radius_m))
+def tracking(
+    wheels: str, num_rollers: int = DEFAULT_NUM_ROLLERS, wheel_radius_m: float | None = None,
+    physics_dt_s: float = 0.002,
+) -> dict:
+    errors = tracking_errors(world_config(wheels, num_rollers, physics_dt_s, wheel_radius_m=wheel_radius_m))
     return {"tracking_error": max(errors.values()), "tracking_errors": errors}
 
 
@@ -130,18 +161,23 @@ def roller_study(sim_seconds: float, repeats: int) -> list[dict]:
     rows = []
     for n in ROLLER_COUNTS:
         nominal = tracking("rollers", n, wheel_radius_m=0.05)
-        calibrated_radius = calibrate_wheel_radius(world_config("rollers", n))
-        calibrated = tracking("rollers", n, wheel_radius_m=calibrated_radius)
-        speed = time_world(world_config("rollers", n, wheel_radius_m=calibrated_radius), 20, sim_seconds, repeats)
+        radius = calibrate_wheel_radius(world_config("rollers", n))
+        calibrated = tracking("rollers", n, wheel_radius_m=radius)
         rows.append({
-            "num_rollers": n, "effective_wheel_radius_m": calibrated_radius,
+            "num_rollers": n, "effective_wheel_radius_m": radius,
             "tracking_error_uncalibrated": nominal["tracking_error"], "tracking_error": calibrated["tracking_error"],
-            "tracking_errors": calibrated["tracking_errors"], "steps_per_s_20_pedestrians": speed["steps_per_s"],
+            "tracking_errors": calibrated["tracking_errors"],
+            **ripple(replace(world_config("rollers", n, wheel_radius_m=radius), step_s=0.002)),
+        })
+    configs = [(world_config("rollers", row["num_rollers"], wheel_radius_m=row["effective_wheel_radius_m"]), 20)
+               for row in rows]
+    for row, speed in zip(rows, time_worlds(configs, sim_seconds, repeats), strict=True):
+        row.update({
+            "steps_per_s_20_pedestrians": speed["steps_per_s"],
             "real_time_factor_20_pedestrians": speed["real_time_factor"],
             "steps_per_s_20_pedestrians_best": speed["steps_per_s_best"],
-            **ripple(replace(world_config("rollers", n, wheel_radius_m=calibrated_radius), step_s=0.002)),
         })
-        print(json.dumps(rows[-1]))
+        print(json.dumps({k: v for k, v in row.items() if k != "tracking_errors"}))
     return rows
 
 
@@ -177,25 +213,38 @@ def main() -> None:
         if not args.out and not args.roller_study:
             return
 
-    payload: dict = {"machine": machine(), "step_s": STEP_S, "physics_dt_s": 0.002}
+    payload: dict = {"machine": machine(), "step_s": STEP_S}
     if args.roller_study:
         payload["roller_study"] = roller_study(args.sim_seconds, args.repeats)
     else:
+        keys = [(wheels, n) for wheels in ("rollers", "fast") for n in args.pedestrians]
+        fast_dt = 0.005
+        fast_radius = calibrate_wheel_radius(world_config("fast", physics_dt_s=fast_dt))
+        variant_config = world_config("fast", physics_dt_s=fast_dt, wheel_radius_m=fast_radius)
+        timings = time_worlds(
+            [(world_config(wheels), n) for wheels, n in keys] + [(variant_config, 20)], args.sim_seconds, args.repeats
+        )
+        tracks = {wheels: tracking(wheels) for wheels in ("rollers", "fast")}
+        nominal = {wheels: tracking(wheels, wheel_radius_m=0.05) for wheels in ("rollers", "fast")}
         results = []
-        for wheels in ("rollers", "fast"):
-            track = tracking(wheels)
-            nominal = tracking(wheels, wheel_radius_m=0.05)
-            for n in args.pedestrians:
-                row = {
-                    "wheels": wheels, "pedestrians": n,
-                    **time_world(world_config(wheels), n, args.sim_seconds, args.repeats),
-                    **track, "tracking_error_uncalibrated": nominal["tracking_error"],
-                    "effective_wheel_radius_m": calibrated_wheel_radius(wheels, DEFAULT_NUM_ROLLERS),
-                }
-                results.append(row)
-                print(json.dumps({k: v for k, v in row.items() if k != "tracking_errors"}))
+        for (wheels, n), timing in zip(keys, timings, strict=False):
+            row = {
+                "wheels": wheels, "pedestrians": n, "physics_dt_s": 0.002, **timing, **tracks[wheels],
+                "tracking_error_uncalibrated": nominal[wheels]["tracking_error"],
+                "effective_wheel_radius_m": calibrated_wheel_radius(wheels, DEFAULT_NUM_ROLLERS),
+            }
+            results.append(row)
+            print(json.dumps({k: v for k, v in row.items() if k != "tracking_errors"}))
         payload["results"] = results
         payload["num_rollers"] = DEFAULT_NUM_ROLLERS
+        # Not the headline configuration: fast wheels with a 5 ms physics step (the controller at
+        # 200 Hz), calibrated for that step.
+        variant = {
+            "wheels": "fast", "pedestrians": 20, "physics_dt_s": fast_dt, "effective_wheel_radius_m": fast_radius,
+            **timings[-1], **tracking("fast", wheel_radius_m=fast_radius, physics_dt_s=fast_dt),
+        }
+        payload["variants"] = [variant]
+        print(json.dumps({k: v for k, v in variant.items() if k != "tracking_errors"}))
         if not args.no_drift:
             payload["odometry_drift"] = odometry_drift()
             for row in payload["odometry_drift"]:

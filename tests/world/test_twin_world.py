@@ -33,8 +33,8 @@ def test_odometry_drift_on_10_m_square_is_bounded():
     print("odometry drift", report.as_dict())
     assert report.path_length_m == 10.0
     assert report.truth_closure_error_m < 0.05  # the path itself closed
-    assert report.final_position_error_m < 0.2  # < 2% of the path
-    assert report.final_yaw_error_rad < 0.1
+    assert report.final_position_error_m < 0.15  # < 1.5% of the path (measured: about 0.6%)
+    assert report.final_yaw_error_rad < 0.05
 
 
 def crowd_scenario(n=5, seed=0):

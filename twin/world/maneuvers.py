@@ -40,11 +40,34 @@ class DriftReport:
         return out
 
 
+class _Ramp:
+    """Acceleration-limited commands, as a base controller would send them (m/s^2, rad/s^2)."""
+
+    def __init__(self, dt_s: float, accel_mps2: float, yaw_accel_rad_s2: float):
+        self.limits = np.array([accel_mps2, accel_mps2, yaw_accel_rad_s2]) * dt_s
+        self.last = np.zeros(3)
+
+    def __call__(self, vx: float, vy: float, wz: float) -> Command:
+        self.last = self.last + np.clip(np.array([vx, vy, wz]) - self.last, -self.limits, self.limits)
+        return Command(vx=float(self.last[0]), vy=float(self.last[1]), wz=float(self.last[2]))
+
+
 def drive_square(
-    world: TwinWorld, side_m: float = 2.5, speed_mps: float = 0.6, yaw_rate_rad_s: float = 1.0, seed: int = 0
+    world: TwinWorld,
+    side_m: float = 2.5,
+    speed_mps: float = 0.6,
+    yaw_rate_rad_s: float = 1.0,
+    accel_mps2: float = 1.0,
+    yaw_accel_rad_s2: float = 3.0,
+    seed: int = 0,
 ) -> DriftReport:
-    """Drive a counter-clockwise square of `side_m` from the origin and report odometry drift."""
+    """Drive a counter-clockwise square of `side_m` from the origin and report odometry drift.
+
+    Commands are acceleration limited (`accel_mps2`, `yaw_accel_rad_s2`); harder steps saturate
+    the motors, the wheels slip and the odometry drifts more (try accel_mps2=100).
+    """
     out = world.reset(empty_scenario(), seed=seed)
+    ramp = _Ramp(world.config.step_s, accel_mps2, yaw_accel_rad_s2)
     corners = np.array([[side_m, 0.0], [side_m, side_m], [0.0, side_m], [0.0, 0.0]])
     errors = []
     for corner in corners:
@@ -54,7 +77,7 @@ def drive_square(
             heading_err = float(wrap_angle(math.atan2(corner[1] - y, corner[0] - x) - yaw))
             if abs(heading_err) < 0.01:
                 break
-            out = _step(world, Command(vx=0.0, vy=0.0, wz=float(np.clip(3.0 * heading_err, -1, 1)) * yaw_rate_rad_s))
+            out = _step(world, ramp(0.0, 0.0, float(np.clip(3.0 * heading_err, -1, 1)) * yaw_rate_rad_s))
             errors.append(_pos_err(out))
         while True:
             x, y, yaw = out.truth.robot_pose_world
@@ -68,7 +91,7 @@ def drive_square(
             v = 2.0 * np.array([along, across])
             v = v * min(1.0, speed_mps / max(float(np.linalg.norm(v)), 1e-9))
             heading_err = float(wrap_angle(math.atan2(offset[1], offset[0]) - yaw)) if dist > 0.1 else 0.0
-            out = _step(world, Command(vx=float(v[0]), vy=float(v[1]), wz=2.0 * heading_err))
+            out = _step(world, ramp(float(v[0]), float(v[1]), 2.0 * heading_err))
             errors.append(_pos_err(out))
     truth = out.truth.robot_pose_world
     return DriftReport(
