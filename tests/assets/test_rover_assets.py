@@ -154,3 +154,10 @@ def test_footprint_fits_training_radius():
 def test_design_validation_names_field(field):
     with pytest.raises(ValueError, match=field):
         RoverDesign(**{field: -1.0})
+
+
+@pytest.mark.parametrize("name", ["rover.xml", "rover_fast.xml"])
+def test_rover_alone_compiles(name):
+    model = mujoco.MjModel.from_xml_path(str(ASSET_DIR / name))
+    assert model.nu == 4 and model.nkey == 1
+    assert model.body("chassis").id == 1

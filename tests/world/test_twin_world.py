@@ -191,3 +191,12 @@ def test_every_roller_count_tracks_after_calibration(num_rollers):
     radius = calibrate_wheel_radius(cfg)
     errors = tracking_errors(replace(cfg, wheel_radius_m=radius))
     assert max(errors.values()) < 0.05, errors
+
+
+def test_compiled_and_python_physics_loops_agree():
+    scenario = crowd_scenario(n=3)
+    cfg = config(encoder=EncoderConfig(count_noise_std=1.0))
+    compiled = rollout(TwinWorld(cfg), scenario, seed=4, steps=30)
+    python = rollout(TwinWorld(replace(cfg, compiled_loop=False)), scenario, seed=4, steps=30)
+    for a, b in zip(compiled, python, strict=True):
+        np.testing.assert_array_equal(a, b)
