@@ -33,7 +33,7 @@ from twin.contracts import Command
 from twin.crowd.scenarios import ScenarioConfig, sample_scenario
 from twin.rover.encoders import EncoderConfig
 from twin.world.calibration import (
-    calibrate_wheel_radius,
+    calibrate,
     calibration_key,
     empty_scenario,
     tracking_errors,
@@ -42,7 +42,7 @@ from twin.world.calibration import (
 from twin.world.maneuvers import drive_square
 from twin.world.rover_model import DEFAULT_NUM_ROLLERS, ROLLER_COUNTS
 from twin.world.scene import SceneConfig
-from twin.world.twin_world import TwinWorld, TwinWorldConfig, calibrated_wheel_radius
+from twin.world.twin_world import TwinWorld, TwinWorldConfig, calibrated_wheel_radius, calibrated_yaw_lever
 
 STEP_S = 0.02
 
@@ -127,18 +127,21 @@ def time_world(config: TwinWorldConfig, pedestrians: int, sim_seconds: float, re
     return time_worlds([(config, pedestrians)], sim_seconds, repeats)[0]
 
 
-def calibrate(roller_counts: list[int]) -> dict[str, float]:
-    radii = {calibration_key("fast", DEFAULT_NUM_ROLLERS): calibrate_wheel_radius(world_config("fast"))}
-    for n in roller_counts:
-        radii[calibration_key("rollers", n)] = calibrate_wheel_radius(world_config("rollers", n))
-    return radii
+def calibrate_all(roller_counts: list[int]) -> tuple[dict[str, float], dict[str, float]]:
+    """Effective wheel radii and yaw levers of the fast model and every roller count."""
+    radii, levers = {}, {}
+    for wheels, n in [("fast", DEFAULT_NUM_ROLLERS)] + [("rollers", n) for n in roller_counts]:
+        key = calibration_key(wheels, n)
+        radii[key], levers[key] = calibrate(world_config(wheels, n))
+    return radii, levers
 
 
-def tracking(
-    wheels: str, num_rollers: int = DEFAULT_NUM_ROLLERS, wheel_radius_m: float | None = None,
-    physics_dt_s: float = 0.002,
-) -> dict:
-    errors = tracking_errors(world_config(wheels, num_rollers, physics_dt_s, wheel_radius_m=wheel_radius_m))
+NOMINAL = {"wheel_radius_m": 0.05, "yaw_lever_m": 0.35}
+
+
+def tracking(wheels: str, num_rollers: int = DEFAULT_NUM_ROLLERS, physics_dt_s: float = 0.002, **kw) -> dict:
+    """Worst and per-command tracking error; `kw` may fix wheel_radius_m / yaw_lever_m (else calibrated)."""
+    errors = tracking_errors(world_config(wheels, num_rollers, physics_dt_s, **kw))
     return {"tracking_error": max(errors.values()), "tracking_errors": errors}
 
 
@@ -160,17 +163,20 @@ def ripple(config: TwinWorldConfig, speed_mps: float = 0.6) -> dict:
 def roller_study(sim_seconds: float, repeats: int) -> list[dict]:
     rows = []
     for n in ROLLER_COUNTS:
-        nominal = tracking("rollers", n, wheel_radius_m=0.05)
-        radius = calibrate_wheel_radius(world_config("rollers", n))
-        calibrated = tracking("rollers", n, wheel_radius_m=radius)
+        nominal = tracking("rollers", n, **NOMINAL)
+        radius, lever = calibrate(world_config("rollers", n))
+        calibrated = tracking("rollers", n, wheel_radius_m=radius, yaw_lever_m=lever)
         rows.append({
-            "num_rollers": n, "effective_wheel_radius_m": radius,
+            "num_rollers": n, "effective_wheel_radius_m": radius, "effective_yaw_lever_m": lever,
             "tracking_error_uncalibrated": nominal["tracking_error"], "tracking_error": calibrated["tracking_error"],
             "tracking_errors": calibrated["tracking_errors"],
-            **ripple(replace(world_config("rollers", n, wheel_radius_m=radius), step_s=0.002)),
+            **ripple(replace(world_config("rollers", n, wheel_radius_m=radius, yaw_lever_m=lever), step_s=0.002)),
         })
-    configs = [(world_config("rollers", row["num_rollers"], wheel_radius_m=row["effective_wheel_radius_m"]), 20)
-               for row in rows]
+    configs = [
+        (world_config("rollers", row["num_rollers"], wheel_radius_m=row["effective_wheel_radius_m"],
+                      yaw_lever_m=row["effective_yaw_lever_m"]), 20)
+        for row in rows
+    ]
     for row, speed in zip(rows, time_worlds(configs, sim_seconds, repeats), strict=True):
         row.update({
             "steps_per_s_20_pedestrians": speed["steps_per_s"],
@@ -181,14 +187,24 @@ def roller_study(sim_seconds: float, repeats: int) -> list[dict]:
     return rows
 
 
-def odometry_drift() -> list[dict]:
+def odometry_drift(seeds: int = 5, count_noise_std: float = 2.0) -> list[dict]:
+    """Square-path odometry drift per wheel model and side, over `seeds` encoder-noise seeds."""
     rows = []
     for wheels in ("rollers", "fast"):
-        for noise in (0.0, 5.0):
-            for side in (2.5, 10.0):
-                config = replace(world_config(wheels), step_s=0.01, encoder=EncoderConfig(count_noise_std=noise))
-                report = drive_square(TwinWorld(config), side_m=side)
-                rows.append({"wheels": wheels, "count_noise_std": noise, **report.as_dict()})
+        for side in (2.5, 10.0):
+            config = replace(world_config(wheels), step_s=0.01, encoder=EncoderConfig(count_noise_std=count_noise_std))
+            world = TwinWorld(config)
+            reports = [drive_square(world, side_m=side, seed=seed) for seed in range(seeds)]
+            pos = [r.final_position_error_m for r in reports]
+            yaw = [r.final_yaw_error_rad for r in reports]
+            rows.append({
+                "wheels": wheels, "side_m": side, "path_length_m": 4.0 * side, "count_noise_std": count_noise_std,
+                "runs": seeds, "final_position_error_m_median": statistics.median(pos),
+                "final_position_error_m_max": max(pos), "final_yaw_error_rad_median": statistics.median(yaw),
+                "final_yaw_error_rad_max": max(yaw),
+                "drift_percent_of_path_median": 100.0 * statistics.median(pos) / (4.0 * side),
+                "runs_detail": [r.as_dict() for r in reports],
+            })
     return rows
 
 
@@ -204,12 +220,13 @@ def main() -> None:
     args = parser.parse_args()
 
     if args.calibrate:
-        radii = calibrate(list(ROLLER_COUNTS))
-        write_calibration(radii, provenance={
-            "method": "twin.world.calibration.calibrate_wheel_radius: mean of forward and sideways 0.6 m/s runs",
+        radii, levers = calibrate_all(list(ROLLER_COUNTS))
+        write_calibration(radii, levers, provenance={
+            "method": "twin.world.calibration.calibrate: wheel radius from the mean of forward and sideways "
+                      "0.6 m/s runs, then yaw lever lx + ly from a 1.5 rad/s turn in place",
             "command": "python scripts/bench_twin.py --calibrate",
         })
-        print(json.dumps(radii, indent=2))
+        print(json.dumps({"effective_wheel_radius_m": radii, "effective_yaw_lever_m": levers}, indent=2))
         if not args.out and not args.roller_study:
             return
 
@@ -219,19 +236,20 @@ def main() -> None:
     else:
         keys = [(wheels, n) for wheels in ("rollers", "fast") for n in args.pedestrians]
         fast_dt = 0.005
-        fast_radius = calibrate_wheel_radius(world_config("fast", physics_dt_s=fast_dt))
-        variant_config = world_config("fast", physics_dt_s=fast_dt, wheel_radius_m=fast_radius)
+        fast_radius, fast_lever = calibrate(world_config("fast", physics_dt_s=fast_dt))
+        variant_config = world_config("fast", physics_dt_s=fast_dt, wheel_radius_m=fast_radius, yaw_lever_m=fast_lever)
         timings = time_worlds(
             [(world_config(wheels), n) for wheels, n in keys] + [(variant_config, 20)], args.sim_seconds, args.repeats
         )
         tracks = {wheels: tracking(wheels) for wheels in ("rollers", "fast")}
-        nominal = {wheels: tracking(wheels, wheel_radius_m=0.05) for wheels in ("rollers", "fast")}
+        nominal = {wheels: tracking(wheels, **NOMINAL) for wheels in ("rollers", "fast")}
         results = []
         for (wheels, n), timing in zip(keys, timings, strict=False):
             row = {
                 "wheels": wheels, "pedestrians": n, "physics_dt_s": 0.002, **timing, **tracks[wheels],
                 "tracking_error_uncalibrated": nominal[wheels]["tracking_error"],
                 "effective_wheel_radius_m": calibrated_wheel_radius(wheels, DEFAULT_NUM_ROLLERS),
+                "effective_yaw_lever_m": calibrated_yaw_lever(wheels, DEFAULT_NUM_ROLLERS),
             }
             results.append(row)
             print(json.dumps({k: v for k, v in row.items() if k != "tracking_errors"}))
@@ -241,14 +259,15 @@ def main() -> None:
         # 200 Hz), calibrated for that step.
         variant = {
             "wheels": "fast", "pedestrians": 20, "physics_dt_s": fast_dt, "effective_wheel_radius_m": fast_radius,
-            **timings[-1], **tracking("fast", wheel_radius_m=fast_radius, physics_dt_s=fast_dt),
+            "effective_yaw_lever_m": fast_lever, **timings[-1],
+            **tracking("fast", physics_dt_s=fast_dt, wheel_radius_m=fast_radius, yaw_lever_m=fast_lever),
         }
         payload["variants"] = [variant]
         print(json.dumps({k: v for k, v in variant.items() if k != "tracking_errors"}))
         if not args.no_drift:
             payload["odometry_drift"] = odometry_drift()
             for row in payload["odometry_drift"]:
-                print(json.dumps(row))
+                print(json.dumps({k: v for k, v in row.items() if k != "runs_detail"}))
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(payload, indent=2) + "\n")

@@ -79,3 +79,10 @@ def test_sign_patterns():
 def test_geometry_validation_names_field(field):
     with pytest.raises(ValueError, match=field):
         MecanumGeometry(**{field: -1.0})
+
+
+def test_effective_geometry_keeps_proportions():
+    g = MecanumGeometry().with_yaw_lever(0.4).with_wheel_radius(0.049)
+    assert g.yaw_lever_m == pytest.approx(0.4)
+    assert g.half_wheelbase_m / g.half_track_m == pytest.approx(0.17 / 0.18)
+    assert g.wheel_radius_m == 0.049

@@ -48,6 +48,19 @@ class MecanumGeometry:
         """(4, 2) wheel-centre positions in the robot frame (m), WHEEL_NAMES order."""
         return np.stack([WHEEL_X_SIGNS * self.half_wheelbase_m, WHEEL_Y_SIGNS * self.half_track_m], axis=1)
 
+    @property
+    def yaw_lever_m(self) -> float:
+        """lx + ly: wheel speed per unit yaw rate is yaw_lever_m / wheel_radius_m."""
+        return self.half_wheelbase_m + self.half_track_m
+
+    def with_yaw_lever(self, yaw_lever_m: float) -> MecanumGeometry:
+        """The same base with lx and ly scaled so that lx + ly = `yaw_lever_m` (an effective, calibrated value)."""
+        scale = yaw_lever_m / self.yaw_lever_m
+        return MecanumGeometry(
+            wheel_radius_m=self.wheel_radius_m, half_wheelbase_m=self.half_wheelbase_m * scale,
+            half_track_m=self.half_track_m * scale,
+        )
+
     def with_wheel_radius(self, wheel_radius_m: float) -> MecanumGeometry:
         """The same base with another (e.g. calibrated, effective) wheel radius."""
         return MecanumGeometry(

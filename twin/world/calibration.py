@@ -1,9 +1,10 @@
-"""Velocity tracking of the twin rover against the kinematic ideal, and effective wheel radius calibration.
+"""Velocity tracking of the twin rover against the kinematic ideal, and calibration of the kinematics.
 
 A rolling mecanum wheel does not roll on its nominal radius: roller spheres sink into the floor
-(soft contacts) and the contact point moves between rollers. Calibration drives straight ahead,
-measures the steady body speed and scales the radius the kinematics uses so that commanded and
-achieved speeds agree. Tracking error of a command is
+(soft contacts) and the contact point moves between rollers. Calibration drives straight ahead and
+sideways, measures the steady body speed and scales the radius the kinematics uses so that
+commanded and achieved speeds agree; then it turns in place and fits the effective yaw lever
+lx + ly the same way (the UMBmark idea: radius and wheelbase). Tracking error of a command is
 
     |v_measured - v_commanded| / |v_commanded|   with v = (vx, vy, wz * footprint radius)
 
@@ -82,22 +83,40 @@ def calibrate_wheel_radius(config: TwinWorldConfig, speed_mps: float = 0.6) -> f
     differently in the two, and one radius must serve both.
     """
     nominal = config.scene.design.wheel_radius_m
-    world = TwinWorld(replace(config, wheel_radius_m=nominal))
+    lever = config.scene.design.mecanum_geometry().yaw_lever_m
+    world = TwinWorld(replace(config, wheel_radius_m=nominal, yaw_lever_m=lever))
     forward = steady_velocity(world, Command(vx=speed_mps, vy=0.0))[0] / speed_mps
     sideways = steady_velocity(world, Command(vx=0.0, vy=speed_mps))[1] / speed_mps
     return float(nominal * 0.5 * (forward + sideways))
 
 
-def write_calibration(radii: dict[str, float], path: Path = CALIBRATION_FILE, provenance: dict | None = None) -> None:
-    """Merge effective radii (key from `calibration_key`) into the calibration file."""
+def calibrate_yaw_lever(config: TwinWorldConfig, wheel_radius_m: float, yaw_rate_rad_s: float = 1.5) -> float:
+    """Effective lx + ly (m) that makes the turn-in-place rate match the command, given the radius."""
+    nominal = config.scene.design.mecanum_geometry().yaw_lever_m
+    world = TwinWorld(replace(config, wheel_radius_m=wheel_radius_m, yaw_lever_m=nominal))
+    measured = steady_velocity(world, Command(vx=0.0, vy=0.0, wz=yaw_rate_rad_s))[2]
+    return float(nominal * yaw_rate_rad_s / measured)
+
+
+def calibrate(config: TwinWorldConfig) -> tuple[float, float]:
+    """(effective wheel radius, effective yaw lever) in m, for this wheel model and roller count."""
+    radius = calibrate_wheel_radius(config)
+    return radius, calibrate_yaw_lever(config, radius)
+
+
+def write_calibration(
+    radii: dict[str, float], levers: dict[str, float], path: Path = CALIBRATION_FILE, provenance: dict | None = None
+) -> None:
+    """Merge effective radii and yaw levers (keys from `calibration_key`) into the calibration file."""
     data = json.loads(Path(path).read_text()) if Path(path).exists() else {}
     data.setdefault("effective_wheel_radius_m", {}).update({k: float(v) for k, v in radii.items()})
+    data.setdefault("effective_yaw_lever_m", {}).update({k: float(v) for k, v in levers.items()})
     if provenance:
         data.setdefault("provenance", {}).update(provenance)
     Path(path).write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
 
 
 __all__ = [
-    "TRACKING_COMMANDS", "calibrate_wheel_radius", "calibration_key", "empty_scenario", "steady_velocity",
-    "tracking_error", "tracking_errors", "write_calibration",
+    "TRACKING_COMMANDS", "calibrate", "calibrate_wheel_radius", "calibrate_yaw_lever", "calibration_key",
+    "empty_scenario", "steady_velocity", "tracking_error", "tracking_errors", "write_calibration",
 ]

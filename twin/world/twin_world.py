@@ -42,10 +42,18 @@ def calibration_key(wheels: str, num_rollers: int) -> str:
 
 def calibrated_wheel_radius(wheels: str, num_rollers: int, path: Path = CALIBRATION_FILE) -> float | None:
     """Effective wheel radius (m) measured by scripts/bench_twin.py --calibrate, or None."""
+    return _calibrated("effective_wheel_radius_m", wheels, num_rollers, path)
+
+
+def calibrated_yaw_lever(wheels: str, num_rollers: int, path: Path = CALIBRATION_FILE) -> float | None:
+    """Effective lx + ly (m) measured by scripts/bench_twin.py --calibrate, or None."""
+    return _calibrated("effective_yaw_lever_m", wheels, num_rollers, path)
+
+
+def _calibrated(field_name: str, wheels: str, num_rollers: int, path: Path) -> float | None:
     if not Path(path).exists():
         return None
-    entry = json.loads(Path(path).read_text()).get("effective_wheel_radius_m", {})
-    value = entry.get(calibration_key(wheels, num_rollers))
+    value = json.loads(Path(path).read_text()).get(field_name, {}).get(calibration_key(wheels, num_rollers))
     return None if value is None else float(value)
 
 
@@ -74,6 +82,9 @@ class TwinWorldConfig:
     #: Effective wheel radius (m) used by inverse kinematics and odometry; None: the calibrated
     #: value for this wheel model (CALIBRATION_FILE), else the design radius.
     wheel_radius_m: float | None = None
+    #: Effective lx + ly (m) for yaw in inverse kinematics and odometry; None: the calibrated value
+    #: (CALIBRATION_FILE), else the design's.
+    yaw_lever_m: float | None = None
     #: Heading at reset: toward the goal ("goal") or a fixed yaw in rad.
     initial_yaw: str | float = "goal"
     #: Run the physics-rate loop compiled (twin.world.stepper); False runs the same loop in Python.
@@ -85,6 +96,8 @@ class TwinWorldConfig:
         _multiple_of(self.crowd_step_s, dt, "crowd_step_s")
         if self.wheel_radius_m is not None and not (0.0 < self.wheel_radius_m < 1.0):
             raise ValueError(f"TwinWorldConfig.wheel_radius_m must be in (0, 1) m, got {self.wheel_radius_m!r}")
+        if self.yaw_lever_m is not None and not (0.0 < self.yaw_lever_m < 5.0):
+            raise ValueError(f"TwinWorldConfig.yaw_lever_m must be in (0, 5) m, got {self.yaw_lever_m!r}")
         if not (self.initial_yaw == "goal" or isinstance(self.initial_yaw, (int, float))):
             raise ValueError(f"TwinWorldConfig.initial_yaw must be 'goal' or a number, got {self.initial_yaw!r}")
 
@@ -153,7 +166,12 @@ class TwinWorld:
         radius = config.wheel_radius_m
         if radius is None:
             radius = calibrated_wheel_radius(config.scene.wheels, config.scene.num_rollers)
-        self.geometry = geometry if radius is None else geometry.with_wheel_radius(radius)
+        if radius is not None:
+            geometry = geometry.with_wheel_radius(radius)
+        lever = config.yaw_lever_m
+        if lever is None:
+            lever = calibrated_yaw_lever(config.scene.wheels, config.scene.num_rollers)
+        self.geometry = geometry if lever is None else geometry.with_yaw_lever(lever)
         self._ik = wheel_matrix(self.geometry)  # inverse kinematics, cached: it runs every step
         self._default_substeps = config.substeps
         self._crowd_every = config.crowd_substeps
