@@ -244,8 +244,18 @@ class TwinWorld:
     # -- episode --------------------------------------------------------------------------------------------
 
     def reset(self, scenario: Scenario, seed: int) -> TwinStep:
-        """Place the rover at the scenario start and the pedestrians at theirs; zero velocities."""
+        """Place the rover at the scenario start and the pedestrians at theirs; zero velocities.
+
+        The number of pedestrians comes from the scenario (a model per count is compiled once and
+        cached); ``scene.num_pedestrians`` is ignored here.
+        """
         n = int(len(scenario.human_start))
+        capsule = self.config.scene.pedestrians.radius_m
+        if n and not np.allclose(scenario.human_radius, capsule):
+            raise ValueError(
+                f"scenario human radii {np.unique(scenario.human_radius)} differ from the pedestrian capsule radius "
+                f"{capsule} m (PedestrianConfig.radius_m): ORCA and the physics would disagree"
+            )
         self._num_pedestrians = n
         model = self._model_for(n)
         if model is not self.model:
