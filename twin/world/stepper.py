@@ -60,7 +60,8 @@ def run_physics(model, data, num_steps, angles, noise, controller, ctrl, compile
     """
     warnings = data.warning.number
     loop = compiled_loop() if compiled else None
-    if loop is not None:
+    # The raw struct pointers are a private attribute of the bindings: fall back if it goes away.
+    if loop is not None and hasattr(model, "_address") and hasattr(data, "_address"):
         done = loop(
             model._address, data._address, num_steps, angles, noise, controller.state, controller.params, ctrl,
             warnings, data.qpos, data.qacc,
