@@ -8,10 +8,12 @@ NFE 100 is the teacher as trained (DDPM ancestral, 100 steps).
 
 ``sweep``: NFE 100 DDPM on circle 5/10/15/20 and square 5/10/20/30 humans, visible and invisible.
 
-Outputs under ``results/teacher/``: fig2.csv, fig2.png, sweep.csv, sweep.json (each row with 95%
+``headline``: the issue's goals, circle crossing with 5 humans at NFE 100 (DDPM and DDIM).
+
+Outputs under ``results/teacher/``: headline.csv/.json, fig2.csv, fig2.png, sweep.csv, sweep.json (each row with 95%
 intervals; the JSON also holds the resolved settings and the checkpoint's SHA-256).
 
-    python scripts/paper_fig2.py fig2 sweep --episodes 500
+    python scripts/paper_fig2.py headline fig2 sweep --episodes 500
 """
 
 from __future__ import annotations
@@ -83,7 +85,7 @@ def provenance(checkpoint: Path, episodes: int, seed: int) -> dict:
             "command": "python " + " ".join(["scripts/paper_fig2.py", *sys.argv[1:]])}
 
 
-def fig2(*, episodes: int, seed: int, checkpoint: Path, cache: dict) -> list[dict]:
+def fig2(*, episodes: int, seed: int, checkpoint: Path, cache: dict, out: Path = OUT) -> list[dict]:
     rows = []
     for kind, n in FIG2_SCENES:
         for vis in ("visible", "invisible"):
@@ -91,8 +93,8 @@ def fig2(*, episodes: int, seed: int, checkpoint: Path, cache: dict) -> list[dic
                 for sampler in (("ddpm",) if nfe == 100 else ("ddim", "ddpm")):
                     rows.append(run_point(kind, n, vis, sampler, nfe, episodes=episodes, seed=seed,
                                           checkpoint=checkpoint, cache=cache))
-    write_rows(OUT / "fig2.csv", rows)
-    plot_fig2(rows, OUT / "fig2.png")
+    write_rows(out / "fig2.csv", rows)
+    plot_fig2(rows, out / "fig2.png")
     return rows
 
 
@@ -127,18 +129,28 @@ def plot_fig2(rows: list[dict], path: Path) -> None:
             if row_i == 1:
                 ax.set_xlabel("NFE (denoising steps)")
     axes[0, 0].legend(fontsize=7, loc="lower right")
-    fig.suptitle("QSM teacher: success and return vs NFE (500 test episodes per point, 95% CI)")
+    fig.suptitle(f"QSM teacher: success and return vs NFE ({rows[0]['episodes']} test episodes per point, 95% CI)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
 
-def sweep(*, episodes: int, seed: int, checkpoint: Path, cache: dict) -> list[dict]:
+def sweep(*, episodes: int, seed: int, checkpoint: Path, cache: dict, out: Path = OUT) -> list[dict]:
     rows = [run_point(kind, n, vis, "ddpm", 100, episodes=episodes, seed=seed, checkpoint=checkpoint, cache=cache)
             for kind, n in SWEEP_SCENES for vis in ("visible", "invisible")]
-    write_rows(OUT / "sweep.csv", rows)
-    (OUT / "sweep.json").write_text(json.dumps({"provenance": provenance(checkpoint, episodes, seed),
+    write_rows(out / "sweep.csv", rows)
+    (out / "sweep.json").write_text(json.dumps({"provenance": provenance(checkpoint, episodes, seed),
                                                 "rows": rows}, indent=2) + "\n")
+    return rows
+
+
+def headline(*, episodes: int, seed: int, checkpoint: Path, cache: dict, out: Path = OUT) -> list[dict]:
+    """The issue's goals: circle crossing, 5 humans, NFE 100, visible and invisible (DDPM and DDIM)."""
+    rows = [run_point("circle", 5, vis, sampler, 100, episodes=episodes, seed=seed, checkpoint=checkpoint,
+                      cache=cache) for sampler in ("ddpm", "ddim") for vis in ("visible", "invisible")]
+    write_rows(out / "headline.csv", rows)
+    (out / "headline.json").write_text(json.dumps({"provenance": provenance(checkpoint, episodes, seed),
+                                                   "rows": rows}, indent=2) + "\n")
     return rows
 
 
@@ -146,17 +158,19 @@ def main(argv: list[str]) -> None:
     import argparse
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("tasks", nargs="*", default=["fig2", "sweep"], choices=["fig2", "sweep"])
+    parser.add_argument("tasks", nargs="*", default=["headline", "fig2", "sweep"],
+                        choices=["headline", "fig2", "sweep"])
     parser.add_argument("--episodes", type=int, default=500, help="episodes per point (test seeds 0..N-1)")
     parser.add_argument("--seed", type=int, default=0, help="evaluation seed (the test seeds: 0)")
     parser.add_argument("--checkpoint", type=Path, default=DEFAULT_CHECKPOINT, help="teacher checkpoint stem")
+    parser.add_argument("--out", type=Path, default=OUT, help="output folder")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     cache: dict = {}
-    for task in args.tasks or ["fig2", "sweep"]:
-        fn = fig2 if task == "fig2" else sweep
-        fn(episodes=args.episodes, seed=args.seed, checkpoint=args.checkpoint, cache=cache)
-    (OUT / "fig2_provenance.json").write_text(
+    for task in args.tasks or ["headline", "fig2", "sweep"]:
+        fn = {"headline": headline, "fig2": fig2, "sweep": sweep}[task]
+        fn(episodes=args.episodes, seed=args.seed, checkpoint=args.checkpoint, cache=cache, out=args.out)
+    (args.out / "fig2_provenance.json").write_text(
         json.dumps(provenance(args.checkpoint, args.episodes, args.seed), indent=2) + "\n")
 
 
