@@ -76,6 +76,27 @@ def _print_summary(summary: dict, title: str) -> None:
     console.print(table)
 
 
+@app.command("drive")
+def drive_cmd(
+    wheels: str = typer.Option("rollers", help="Wheel model: 'rollers' (passive rollers) or 'fast' (capsules)."),
+    humans: int = typer.Option(5, min=0, help="Number of ORCA pedestrians."),
+    scenario: str = typer.Option("circle", help="'circle' or 'square' crossing."),
+    seconds: float = typer.Option(15.0, min=0.1, help="Simulated time, s."),
+    seed: int = typer.Option(0, help="Seed (the scene is episode 0 of this seed, as in the kinematic world)."),
+    invisible: bool = typer.Option(False, "--invisible/--visible", help="Robot invisible to the pedestrians."),
+    video: Path | None = typer.Option(None, help="Write an offscreen MP4 here (MUJOCO_GL=egl or osmesa)."),
+) -> None:
+    """Drive the MuJoCo twin rover to its goal through an ORCA crowd (go-to-goal, no avoidance)."""
+    from twin.world.demo import run_drive
+
+    try:
+        summary = run_drive(wheels=wheels, humans=humans, scenario=scenario, seconds=seconds, seed=seed,
+                            invisible=invisible, video=video)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from exc
+    console.print_json(data=summary)
+
+
 @app.command("policies")
 def policies_cmd() -> None:
     """List the registered policies."""

@@ -63,3 +63,10 @@ def test_twin_eval_rejects_bad_input_clearly(args, message):
     result = CliRunner().invoke(app, ["eval", "--episodes", "2", "--no-progress", *args])
     assert result.exit_code != 0
     assert message in result.output
+
+
+def test_twin_drive_runs_the_mujoco_twin():
+    result = CliRunner().invoke(app, ["drive", "--wheels", "fast", "--humans", "3", "--seconds", "1.0"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.output)
+    assert summary["physics_failure"] is None and summary["sim_time_s"] == pytest.approx(1.0, abs=0.05)

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from twin.contracts import Command
-from twin.crowd.scenarios import ScenarioConfig, sample_scenario
+from twin.crowd.scenarios import ScenarioConfig, episode_scenario
 from twin.world.scene import SceneConfig
 from twin.world.twin_world import TwinWorld, TwinWorldConfig
 
@@ -43,7 +43,8 @@ def run_drive(
     """Drive one episode and return a summary (JSON-serialisable); `video` writes an MP4 there."""
     config = TwinWorldConfig(scene=SceneConfig(wheels=wheels), step_s=0.04, robot_visible=not invisible)
     world = TwinWorld(config)
-    sc = sample_scenario(ScenarioConfig(kind=scenario, num_humans=humans), np.random.default_rng(seed))
+    # Episode 0 of `seed`: the very scene the kinematic world runs as its episode 0 of that seed.
+    sc = episode_scenario(ScenarioConfig(kind=scenario, num_humans=humans), seed, 0)
     out = world.reset(sc, seed=seed)
     frames, renderer, camera = [], None, None
     if video is not None:
