@@ -33,19 +33,19 @@ from numba import njit
 
 from twin.contracts import NavState
 from twin.crowd.humans import HumanModel
-from twin.crowd.orca import _orca_scene, scratch
+from twin.crowd.orca import orca_scene, scratch
 from twin.crowd.scenarios import (
     STREAM_SCENARIO,
     STREAM_VISIBILITY,
     ScenarioConfig,
-    _episode_key,
     place_crowd,
     placement_error,
+    stream_key,
     uniform,
 )
 
 # Outcome codes of the step kernel.
-_NONE, _TIMEOUT, _COLLISION, _SUCCESS = 0, 1, 2, 3
+_TIMEOUT, _COLLISION, _SUCCESS = 1, 2, 3  # 0: the episode goes on
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -354,7 +354,7 @@ def _step_kernel(robot_pos, robot_vel, robot_goal, human_pos, human_vel, human_g
                 gx, gy = gx / d, gy / d
             a_pref[i + 1, 0], a_pref[i + 1, 1] = gx, gy
         if n > 0:
-            _orca_scene(a_pos, a_vel, a_pref, a_rad, a_speed, a_seen, orca_time_step, neighbor_dist,
+            orca_scene(a_pos, a_vel, a_pref, a_rad, a_speed, a_seen, orca_time_step, neighbor_dist,
                         max_neighbors, time_horizon, 1, new_vel, infeasible, nb_idx, nb_d2, pt, dr, ppt, pdr, res)
         # 2. Closest approach during the step: humans at their previous velocities, robot at the action.
         dmin = np.inf
@@ -374,12 +374,12 @@ def _step_kernel(robot_pos, robot_vel, robot_goal, human_pos, human_vel, human_g
         # 3. Outcome, first match wins.
         r = 0.0
         if time_s[b] >= timeout_at_s:
-            outcome[b] = 1
+            outcome[b] = _TIMEOUT
         elif dmin < 0.0:
-            outcome[b] = 2
+            outcome[b] = _COLLISION
             r = collision_reward
         elif reached:
-            outcome[b] = 3
+            outcome[b] = _SUCCESS
             r = success_reward
         elif dmin < discomfort_dist:
             discomfort[b] = True
@@ -411,11 +411,11 @@ def _reset_kernel(slots, episode_ids, seed, vis_mode, is_circle, circle_r, squar
     state = np.empty(1, np.uint64)
     for k in range(slots.shape[0]):
         s, eid = slots[k], np.uint64(episode_ids[k])
-        key = _episode_key(seed, eid, np.uint64(STREAM_SCENARIO))
+        key = stream_key(seed, eid, np.uint64(STREAM_SCENARIO))
         if not place_crowd(key, is_circle, n, circle_r, square_w, jitter, robot_r, human_r, clear, max_tries,
                            max_restarts, starts, goals):
             return s
-        state[0] = _episode_key(seed, eid, np.uint64(STREAM_VISIBILITY))
+        state[0] = stream_key(seed, eid, np.uint64(STREAM_VISIBILITY))
         robot_visible[s] = vis_mode == 0 or (vis_mode == 2 and uniform(state) < 0.5)
         robot_pos[s, 0], robot_pos[s, 1] = starts[0, 0], starts[0, 1]
         robot_goal[s, 0], robot_goal[s, 1] = goals[0, 0], goals[0, 1]

@@ -122,7 +122,7 @@ def _lp3(pt, dr, n, begin, radius, res, ppt, pdr):
 
 
 @njit(cache=True)
-def _orca_scene(pos, vel, pref, radii, max_speed, seen, time_step, neighbor_dist, max_neighbors,
+def orca_scene(pos, vel, pref, radii, max_speed, seen, time_step, neighbor_dist, max_neighbors,
                 time_horizon, first, out, infeasible, nb_idx, nb_d2, pt, dr, ppt, pdr, res):
     """ORCA for the agents first..N-1 of one scene (N, 2); scratch buffers hold max_neighbors rows.
 
@@ -217,7 +217,7 @@ def _orca_scene(pos, vel, pref, radii, max_speed, seen, time_step, neighbor_dist
 
 @njit(cache=True)
 def scratch(max_neighbors):
-    """Scratch buffers for `_orca_scene`: nb_idx, nb_d2, pt, dr, ppt, pdr, res."""
+    """Scratch buffers for `orca_scene`: nb_idx, nb_d2, pt, dr, ppt, pdr, res."""
     k = max(max_neighbors, 1)
     return (np.empty(k, np.int64), np.empty(k, np.float64), np.empty((k, 2), np.float64),
             np.empty((k, 2), np.float64), np.empty((k, 2), np.float64), np.empty((k, 2), np.float64),
@@ -230,7 +230,7 @@ def _orca_batch(pos, vel, pref, radii, max_speed, seen, time_step, neighbor_dist
     """ORCA for B scenes of N agents."""
     nb_idx, nb_d2, pt, dr, ppt, pdr, res = scratch(max_neighbors)
     for b in range(pos.shape[0]):
-        _orca_scene(pos[b], vel[b], pref[b], radii[b], max_speed[b], seen[b], time_step, neighbor_dist,
+        orca_scene(pos[b], vel[b], pref[b], radii[b], max_speed[b], seen[b], time_step, neighbor_dist,
                     max_neighbors, time_horizon, 0, out[b], infeasible[b], nb_idx, nb_d2, pt, dr, ppt, pdr, res)
 
 

@@ -94,7 +94,7 @@ STREAM_SCENARIO, STREAM_VISIBILITY = 0, 1
 
 def episode_key(seed: int, episode_id: int, stream: int) -> int:
     """64-bit key of the random stream `stream` of episode `episode_id` of `seed` (SplitMix64 hashing)."""
-    return int(_episode_key(np.uint64(seed % 2**64), np.uint64(episode_id % 2**64), np.uint64(stream)))
+    return int(stream_key(np.uint64(seed % 2**64), np.uint64(episode_id % 2**64), np.uint64(stream)))
 
 
 def _scenario_from_key(config: ScenarioConfig, key: int) -> Scenario:
@@ -141,7 +141,7 @@ def _mix(z):
 
 
 @njit(cache=True)
-def _episode_key(seed, episode_id, stream):
+def stream_key(seed, episode_id, stream):
     return _mix(_mix(_mix(seed + _GOLDEN) ^ (episode_id + _GOLDEN)) ^ (stream + _GOLDEN))
 
 
