@@ -111,7 +111,12 @@ class Args:
     learning_starts_steps: int = 0
     """online vector steps collected before online updates begin"""
     actor_lr: float = 3e-4
+    """actor Adam learning rate (taken from the command line also when resuming)"""
     critic_lr: float = 3e-4
+    """critic Adam learning rate (taken from the command line also when resuming)"""
+    lr_final_frac: float = 1.0
+    """both learning rates decay linearly to this fraction at the end of the budget, starting where
+    this invocation's online phase starts (1: constant)"""
     tau: float = 0.005
     """target-network rate online"""
     q_coef: float = 2.0
@@ -291,6 +296,15 @@ class Trainer:
         self.recent: list[tuple[str, bool, bool, float]] = []  # (visibility, success, collision, time)
         self.loss_acc: dict[str, list[float]] = {}
         self.last_log = 0.0
+        self.commands: list[str] = []
+
+    def set_lr(self, factor: float) -> None:
+        for opt, lr in ((self.actor_opt, self.args.actor_lr), (self.critic_opt, self.args.critic_lr)):
+            for group in opt.param_groups:
+                group["lr"] = lr * factor
+
+    def command(self) -> str:
+        return "python " + " ".join(shlex.quote(a) for a in ["scripts/train_teacher.py", *self.argv])
 
     # time -------------------------------------------------------------------------------------
     def minutes(self) -> float:
@@ -313,6 +327,7 @@ class Trainer:
             "elapsed_s": self.minutes() * 60.0, "last_eval_min": self.last_eval_min, "best_score": self.best_score,
             "rms": self.rms.state_dict(), "np_sample": self.np_sample.bit_generator.state,
             "np_world": self.np_world.bit_generator.state, "args": dataclasses.asdict(self.args),
+            "commands": self.commands,
         }
         if self.buffer is not None:
             self.buffer.save(self.out / "replay.npz")
@@ -340,6 +355,8 @@ class Trainer:
         self.rms.load_state_dict(meta["rms"])
         self.np_sample.bit_generator.state = meta["np_sample"]
         self.np_world.bit_generator.state = meta["np_world"]
+        self.commands = list(meta.get("commands", []))
+        self.set_lr(1.0)
         if (self.out / "replay.npz").is_file():
             self._ensure_buffer(self.args.num_humans)
             self.buffer.load(self.out / "replay.npz")
@@ -495,7 +512,11 @@ class Trainer:
         acc = NStepAccumulator(args.num_envs, args.n_step)
         steps = 0
         t_collect = t_update = 0.0
+        start_min = self.minutes()
         while not self.out_of_time():
+            if args.lr_final_frac != 1.0:
+                progress = (self.minutes() - start_min) / max(args.max_minutes - start_min, 1e-9)
+                self.set_lr(1.0 - (1.0 - args.lr_final_frac) * min(progress, 1.0))
             t0 = time.monotonic()
             s = state_tensors(obs)
             noise = torch.randn((obs.batch_size, args.collect_nfe, 2), generator=self.torch_act)
@@ -559,7 +580,8 @@ class Trainer:
                 "joint_feature_scale": list(FEATURE_SCALE), "robot_feature_scale": list(ROBOT_SCALE),
                 "action": "goal-frame velocity divided by v_pref, clipped to the box [-1, 1]^2",
             },
-            "command": "python " + " ".join(shlex.quote(a) for a in ["scripts/train_teacher.py", *self.argv]),
+            "command": self.command(),
+            "commands": self.commands,
             "git_commit": git_commit(),
             "training": {
                 "wall_clock_minutes": round(self.minutes(), 2), "updates": self.updates,
@@ -615,6 +637,7 @@ def main(argv: list[str]) -> None:
     trainer = Trainer(args, argv)
     if args.resume and trainer.load_resume():
         tqdm.write(f"resumed {args.out_dir} in phase {trainer.phase} at {trainer.minutes():.1f} min")
+    trainer.commands.append(f"{trainer.command()}  # started at {trainer.minutes():.2f} training minutes")
     (trainer.out / "args.json").write_text(json.dumps(dataclasses.asdict(args), indent=2) + "\n")
     pbar = tqdm(total=round(args.max_minutes * 60.0, 1), unit="s", desc="teacher", mininterval=2.0)
     if trainer.phase == "demos":
