@@ -686,6 +686,9 @@ def plot_learning_curve(eval_csv: Path, png: Path) -> None:
                 label=f"success, robot {vis}")
         ax.plot(minutes, [float(r[f"collision_{vis}"]) for r in rows], ":", color=color, alpha=0.7,
                 label=f"collision, robot {vis}")
+    ax.axvspan(0.0, minutes[0], color="0.85", alpha=0.6, lw=0)
+    ax.text(minutes[0] / 2, 0.5, "ORCA demos,\nBC, critic", ha="center", va="center", fontsize=7, rotation=90)
+    ax.set_xlim(0.0, max(minutes) * 1.02)
     ax.set_xlabel("training wall-clock, minutes (one CPU core)")
     ax.set_ylabel("rate")
     ax.set_ylim(-0.02, 1.02)
