@@ -19,18 +19,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import statistics
 import time
 from dataclasses import replace
 from pathlib import Path
 
-import mujoco
 import numpy as np
 
 from twin.contracts import Command
 from twin.crowd.scenarios import ScenarioConfig, sample_scenario
+from twin.eval.runner import machine_info
 from twin.rover.encoders import EncoderConfig
 from twin.world.calibration import (
     calibrate,
@@ -45,22 +43,6 @@ from twin.world.scene import SceneConfig
 from twin.world.twin_world import TwinWorld, TwinWorldConfig, calibrated_wheel_radius, calibrated_yaw_lever
 
 STEP_S = 0.02
-
-
-def machine() -> dict:
-    cpu = platform.processor()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {
-        "cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
-        "mujoco": mujoco.__version__, "numpy": np.__version__, "platform": platform.platform(),
-        "load_average_at_start": os.getloadavg()[0],
-    }
 
 
 def world_config(
@@ -230,7 +212,7 @@ def main() -> None:
         if not args.out and not args.roller_study:
             return
 
-    payload: dict = {"machine": machine(), "step_s": STEP_S}
+    payload: dict = {"machine": machine_info(), "step_s": STEP_S}
     if args.roller_study:
         payload["roller_study"] = roller_study(args.sim_seconds, args.repeats)
     else:

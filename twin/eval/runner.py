@@ -95,7 +95,8 @@ def machine_info() -> dict:
     except OSError:
         pass
     return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
-            "platform": platform.platform(), "packages": versions}
+            "platform": platform.platform(), "packages": versions,
+            "load_average_1min": os.getloadavg()[0]}
 
 
 def write_run(out_dir: Path, result: EvalResult, config: dict) -> Path:
