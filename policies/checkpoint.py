@@ -24,7 +24,7 @@ from safetensors.torch import load_file, save_file
 FORMAT_VERSION = 1
 
 
-class CheckpointError(RuntimeError):
+class CheckpointError(ValueError):
     """A checkpoint file is missing, truncated, modified or of an unknown format."""
 
 

@@ -25,6 +25,7 @@ def eval_cmd(
     out: Path | None = typer.Option(None, help="Write summary.json and episodes.csv here."),
     nfe: int | None = typer.Option(None, min=1, help="Function evaluations per action (learned policies)."),
     sampler: str | None = typer.Option(None, help="Diffusion sampler of the teacher: 'ddpm' or 'ddim' (ODE)."),
+    checkpoint: Path | None = typer.Option(None, help="Weights stem (.safetensors/.json) instead of the shipped ones."),
     batch_size: int = typer.Option(256, min=1, help="Episodes simulated in parallel."),
     circle_radius: float = typer.Option(4.0, help="Circle crossing radius, m."),
     square_width: float = typer.Option(20.0, help="Square crossing side, m."),
@@ -42,7 +43,7 @@ def eval_cmd(
         raise typer.BadParameter(f"unknown world {world!r}; available: kinematic", param_hint="--world")
     if scenario not in ("circle", "square"):
         raise typer.BadParameter(f"scenario must be 'circle' or 'square', got {scenario!r}", param_hint="--scenario")
-    options = {k: v for k, v in (("nfe", nfe), ("sampler", sampler)) if v is not None}
+    options = {k: v for k, v in (("nfe", nfe), ("sampler", sampler), ("checkpoint", checkpoint)) if v is not None}
     try:
         pol = make_policy(policy, **options)
         cfg = WorldConfig(
@@ -50,11 +51,13 @@ def eval_cmd(
                                     square_width_m=square_width),
             visibility="invisible" if invisible else "visible",
         )
-    except (ValueError, TypeError, OSError) as exc:  # bad options, bad config, unreadable checkpoint
+    except (ValueError, TypeError, OSError) as exc:  # bad options or config, missing or damaged checkpoint
         raise typer.BadParameter(str(exc)) from exc
     result = evaluate(pol, cfg, episodes=episodes, seed=seed, batch_size=batch_size, progress=progress)
     resolved = {
-        "world": world, "policy": policy, "policy_options": options, "nfe": getattr(pol, "nfe", None),
+        "world": world, "policy": policy,
+        "policy_options": {k: str(v) if isinstance(v, Path) else v for k, v in options.items()},
+        "nfe": getattr(pol, "nfe", None),
         "episodes": episodes, "seed": seed, "world_config": replace(cfg, num_envs=1).to_dict(),
     }
     _print_summary(result.summary, title=f"{policy} | {scenario} {humans} humans | "
