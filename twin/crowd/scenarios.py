@@ -197,24 +197,20 @@ def _place_once(state, is_circle, n, r, w, jitter, robot_r, human_r, clear, max_
             goals[i, 0], goals[i, 1] = -px, -py
         else:
             sign = -1.0 if uniform(state) > 0.5 else 1.0
-            found = False
-            for _ in range(max_tries):
-                px = uniform(state) * w * 0.5 * sign
-                py = (uniform(state) - 0.5) * w
-                if _clear_of(px, py, starts, i, robot_r, human_r, clear):
-                    found = True
-                    break
-            if not found:
+            # Start on one half of the square, goal on the other, each clear of earlier ones.
+            if not (_draw_on_half(state, sign, w, starts, i, robot_r, human_r, clear, max_tries)
+                    and _draw_on_half(state, -sign, w, goals, i, robot_r, human_r, clear, max_tries)):
                 return False
-            found = False
-            for _ in range(max_tries):
-                gx = uniform(state) * w * 0.5 * -sign
-                gy = (uniform(state) - 0.5) * w
-                if _clear_of(gx, gy, goals, i, robot_r, human_r, clear):
-                    found = True
-                    break
-            if not found:
-                return False
-            starts[i, 0], starts[i, 1] = px, py
-            goals[i, 0], goals[i, 1] = gx, gy
     return True
+
+
+@njit(cache=True)
+def _draw_on_half(state, side, w, pts, i, robot_r, human_r, clear, max_tries):
+    """Draw pts[i] on the `side` (+1/-1) half of the square, clear of pts[:i]; False when none fits."""
+    for _ in range(max_tries):
+        x = uniform(state) * w * 0.5 * side
+        y = (uniform(state) - 0.5) * w
+        if _clear_of(x, y, pts, i, robot_r, human_r, clear):
+            pts[i, 0], pts[i, 1] = x, y
+            return True
+    return False
