@@ -36,7 +36,7 @@ def eval_cmd(
 
     from policies.base import make_policy
     from twin.crowd.kinematic import WorldConfig
-    from twin.crowd.scenarios import ScenarioConfig
+    from twin.crowd.scenarios import CrowdPlacementError, ScenarioConfig
     from twin.eval.runner import evaluate, write_run
 
     if world != "kinematic":
@@ -53,7 +53,10 @@ def eval_cmd(
         )
     except (ValueError, TypeError, OSError) as exc:  # bad options or config, missing or damaged checkpoint
         raise typer.BadParameter(str(exc)) from exc
-    result = evaluate(pol, cfg, episodes=episodes, seed=seed, batch_size=batch_size, progress=progress)
+    try:
+        result = evaluate(pol, cfg, episodes=episodes, seed=seed, batch_size=batch_size, progress=progress)
+    except CrowdPlacementError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--humans") from exc
     resolved = {
         "world": world, "policy": policy,
         "policy_options": {k: str(v) if isinstance(v, Path) else v for k, v in options.items()},

@@ -59,6 +59,7 @@ def test_twin_eval_writes_the_summary_contract(tmp_path):
     (["--scenario", "triangle"], "circle"),
     (["--world", "mars"], "unknown world"),
     (["--policy", "teacher_qsm", "--checkpoint", "/nonexistent/teacher"], "does not exist"),
+    (["--humans", "40"], "fewer humans"),
 ])
 def test_twin_eval_rejects_bad_input_clearly(args, message):
     result = CliRunner().invoke(app, ["eval", "--episodes", "2", "--no-progress", *args])
