@@ -37,6 +37,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from policies.action_space import box_to_velocity, velocity_to_box
 from policies.checkpoint import load_checkpoint, pack, save_checkpoint, unpack
 from policies.nets import EncoderConfig, state_arrays, state_tensors
 from policies.teacher.diffusion import Schedule
@@ -51,7 +52,6 @@ from policies.teacher.qsm import (
     soft_update,
 )
 from policies.teacher.replay import NStepAccumulator, ReplayBuffer
-from twin.geometry import goal_from_world, world_from_goal
 
 PHASES = ("demos", "bc", "critic", "online", "done")
 
@@ -135,6 +135,8 @@ class Args:
     """DDPM steps of the behaviour policy online"""
     grad_clip: float = 10.0
     """global gradient-norm clip of both optimisers"""
+    action_space: str = "disk"
+    """map of the networks' box actions onto velocities (policies.action_space): disk or box_clip (legacy)"""
 
     # logging, evaluation, checkpoints
     log_every_s: float = 30.0
@@ -159,6 +161,9 @@ class Args:
         for name in ("visibility", "demo_visibility"):
             if getattr(self, name) not in ("visible", "invisible", "mixed"):
                 raise ValueError(f"Args.{name} must be visible, invisible or mixed, got {getattr(self, name)!r}")
+        from policies.action_space import check_action_space
+
+        check_action_space(self.action_space)
         if self.scenario not in ("circle", "square"):
             raise ValueError(f"Args.scenario must be circle or square, got {self.scenario!r}")
         if self.smoke:
@@ -248,12 +253,13 @@ def step_discount(v_pref: np.ndarray) -> np.ndarray:
 
 
 def evaluate_teacher(actor: Actor, *, kind: str, num_humans: int, visibility: str, episodes: int, seed: int,
-                     nfe: int = 100, sampler: str = "ddpm", progress: bool = False) -> dict:
+                     nfe: int = 100, sampler: str = "ddpm", progress: bool = False,
+                     action_space: str = "disk") -> dict:
     """Summary dict of the lead's fixed-seed evaluation for the current actor."""
     from twin.eval.runner import evaluate
 
     was_training = actor.training
-    policy = TeacherPolicy(actor, nfe=nfe, sampler=sampler)
+    policy = TeacherPolicy(actor, nfe=nfe, sampler=sampler, action_space=action_space)
     cfg = eval_config(kind, num_humans, visibility, min(episodes, 100))
     result = evaluate(policy, cfg, episodes=episodes, seed=seed, progress=progress)
     actor.train(was_training)
@@ -438,7 +444,7 @@ class Trainer:
         done_episodes = 0
         while done_episodes < args.demo_episodes:
             a_world = np.asarray(orca.act(obs), dtype=np.float64)
-            a_norm = goal_from_world(a_world, obs.goal_heading) / obs.v_pref[:, None]
+            a_norm = velocity_to_box(a_world, obs.v_pref, obs.goal_heading, args.action_space)
             obs, done_episodes = self._env_step(world, acc, obs, a_world, a_norm, done_episodes)
         self.demo_transitions = len(self.buffer)
         self.phase, self.phase_updates = "bc", 0
@@ -521,7 +527,7 @@ class Trainer:
             s = state_tensors(obs)
             noise = torch.randn((obs.batch_size, args.collect_nfe, 2), generator=self.torch_act)
             a_norm = sample_actions(self.actor, self.schedule, s, noise, nfe=args.collect_nfe, sampler="ddpm").numpy()
-            a_world = world_from_goal(a_norm.astype(np.float64) * obs.v_pref[:, None], obs.goal_heading)
+            a_world = box_to_velocity(a_norm, obs.v_pref, obs.goal_heading, args.action_space)
             obs, _ = self._env_step(world, acc, obs, a_world, a_norm, 0)
             steps += 1
             t1 = time.monotonic()
@@ -548,7 +554,8 @@ class Trainer:
                      "env_steps": self.env_steps}
         for vis in ("visible", "invisible"):
             summ = evaluate_teacher(self.actor, kind=args.scenario, num_humans=args.num_humans, visibility=vis,
-                                    episodes=args.eval_episodes, seed=args.eval_seed)
+                                    episodes=args.eval_episodes, seed=args.eval_seed,
+                                    action_space=args.action_space)
             row[f"success_{vis}"] = summ["success_rate"]["mean"]
             row[f"collision_{vis}"] = summ["collision_rate"]["mean"]
             row[f"timeout_{vis}"] = summ["timeout_rate"]["mean"]
@@ -578,7 +585,10 @@ class Trainer:
             "teacher_config": self.config.to_dict(),
             "normalisation": {
                 "joint_feature_scale": list(FEATURE_SCALE), "robot_feature_scale": list(ROBOT_SCALE),
-                "action": "goal-frame velocity divided by v_pref, clipped to the box [-1, 1]^2",
+                "action_space": self.args.action_space,
+                "action": ("box [-1, 1]^2 mapped onto the goal-frame velocity disk |v| <= v_pref by the elliptical "
+                           "grid map" if self.args.action_space == "disk" else
+                           "goal-frame velocity divided by v_pref, clipped to the box [-1, 1]^2"),
             },
             "command": self.command(),
             "commands": self.commands,
@@ -624,7 +634,8 @@ def final_evaluation(actor: Actor, args: Args) -> dict:
         out[f"{args.scenario}_{args.num_humans}_{vis}_nfe100_ddpm"] = {
             "episodes": args.final_eval_episodes, "seed": args.final_eval_seed,
             **evaluate_teacher(actor, kind=args.scenario, num_humans=args.num_humans, visibility=vis,
-                               episodes=args.final_eval_episodes, seed=args.final_eval_seed, progress=True),
+                               episodes=args.final_eval_episodes, seed=args.final_eval_seed, progress=True,
+                               action_space=args.action_space),
         }
     return out
 

@@ -4,7 +4,8 @@
 (``policies/checkpoints/teacher_qsm``) and samples with `nfe` network evaluations per action:
 DDPM ancestral (the training sampler) or DDIM (eta = 0, the probability-flow ODE). The actor
 works in the goal frame on actions normalised by v_pref; :meth:`TeacherPolicy.act` returns
-world-frame velocities in m/s (each axis within v_pref; the world clips the norm).
+world-frame velocities in m/s through the checkpoint's action space (``policies.action_space``:
+the box mapped onto the speed disk; checkpoints written before it existed use ``box_clip``).
 """
 
 from __future__ import annotations
@@ -16,12 +17,12 @@ from typing import Any
 import numpy as np
 import torch
 
+from policies.action_space import DEFAULT_ACTION_SPACE, box_to_velocity, check_action_space
 from policies.checkpoint import CheckpointError, load_checkpoint
 from policies.nets import StateTensors, state_tensors
 from policies.teacher.diffusion import Schedule, ddim_sample, ddpm_sample
 from policies.teacher.model import Actor, TeacherConfig
 from twin.contracts import NavState
-from twin.geometry import world_from_goal
 
 #: The shipped teacher (stem of the .safetensors/.json pair).
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "checkpoints" / "teacher_qsm"
@@ -71,8 +72,9 @@ class TeacherPolicy:
 
     def __init__(
         self, actor: Actor, *, nfe: int = 100, sampler: str = "ddpm", device: str = "cpu",
-        metadata: dict | None = None,
+        metadata: dict | None = None, action_space: str = DEFAULT_ACTION_SPACE,
     ) -> None:
+        self.action_space = check_action_space(action_space)
         if sampler not in SAMPLERS:
             raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
         num_timesteps = actor.config.schedule.num_timesteps
@@ -89,7 +91,7 @@ class TeacherPolicy:
         return (batch, self.nfe, 2)
 
     def act_normalised(self, state: NavState, noise: torch.Tensor) -> np.ndarray:
-        """Goal-frame actions divided by v_pref, (B, 2) float32, for explicit noise."""
+        """Box actions (B, 2) float32 in [-1, 1]^2 (before the action-space map), for explicit noise."""
         s = state_tensors(state, self.device)
         x = sample_actions(self.actor, self.schedule, s, noise.to(self.device), nfe=self.nfe, sampler=self.sampler)
         return x.cpu().numpy()
@@ -108,9 +110,8 @@ class TeacherPolicy:
             ok = ok and (noise_t.shape[1] == self.nfe or (self.sampler == "ddim" and noise_t.shape[1] >= 1))
             if not ok:
                 raise ValueError(f"noise must have shape {self.noise_shape(b)}, got {tuple(noise_t.shape)}")
-        x = self.act_normalised(state, noise_t).astype(np.float64)
-        v_goal = x * np.asarray(state.v_pref, dtype=np.float64)[:, None]
-        return world_from_goal(v_goal, np.asarray(state.goal_heading, dtype=np.float64))
+        x = self.act_normalised(state, noise_t)
+        return box_to_velocity(x, state.v_pref, state.goal_heading, self.action_space)
 
 
 def actor_from_tensors(tensors: dict[str, torch.Tensor], config: TeacherConfig) -> Actor:
@@ -135,4 +136,10 @@ def load_teacher(
     if "teacher_config" not in meta:
         raise CheckpointError("checkpoint metadata has no 'teacher_config'")
     actor = actor_from_tensors(tensors, TeacherConfig.from_dict(meta["teacher_config"]))
-    return TeacherPolicy(actor, nfe=nfe, sampler=sampler, device=device, metadata=meta)
+    return TeacherPolicy(actor, nfe=nfe, sampler=sampler, device=device, metadata=meta,
+                         action_space=checkpoint_action_space(meta))
+
+
+def checkpoint_action_space(meta: dict) -> str:
+    """The action space a checkpoint was trained in (``box_clip`` for checkpoints that predate the key)."""
+    return check_action_space(meta.get("normalisation", {}).get("action_space", "box_clip"))

@@ -9,16 +9,19 @@ import pytest
 import torch
 from conftest import random_state, tiny_config
 
+from policies.action_space import box_to_disk
 from policies.base import make_policy
 from policies.checkpoint import CheckpointError, load_checkpoint, pack, save_checkpoint, unpack
 from policies.teacher.model import Actor
 from policies.teacher.policy import TeacherPolicy, load_teacher
 
 
-def _save(tmp_path, actor: Actor):
+def _save(tmp_path, actor: Actor, action_space: str | None = "disk"):
     stem = tmp_path / "teacher"
-    save_checkpoint(stem, {f"actor.{k}": v for k, v in actor.state_dict().items()},
-                    {"teacher_config": actor.config.to_dict()})
+    meta = {"teacher_config": actor.config.to_dict()}
+    if action_space is not None:
+        meta["normalisation"] = {"action_space": action_space}
+    save_checkpoint(stem, {f"actor.{k}": v for k, v in actor.state_dict().items()}, meta)
     return stem
 
 
@@ -34,12 +37,24 @@ def test_round_trip_reproduces_actions_exactly(tmp_path, rng, sampler, nfe):
     a, b = original.act(state, noise=noise), loaded.act(state, noise=noise)
     assert a.shape == (11, 2) and a.dtype == np.float64
     np.testing.assert_array_equal(a, b)
-    # the same seeded generator gives the same actions; the speed is within v_pref per axis
+    # the same seeded generator gives the same actions; the speed is within v_pref
     np.testing.assert_array_equal(original.act(state, generator=np.random.default_rng(7)),
                                   loaded.act(state, generator=np.random.default_rng(7)))
     np.testing.assert_array_equal(original.act(state, generator=torch.Generator().manual_seed(7)),
                                   loaded.act(state, generator=torch.Generator().manual_seed(7)))
-    assert np.all(np.abs(a) <= np.sqrt(2) * state.v_pref[:, None] + 1e-6)
+    assert np.all(np.linalg.norm(a, axis=1) <= state.v_pref + 1e-6)
+
+
+def test_checkpoints_without_an_action_space_load_as_the_legacy_box_clip(tmp_path, rng):
+    actor = Actor(tiny_config())
+    legacy = load_teacher(checkpoint=_save(tmp_path, actor, action_space=None), nfe=3)
+    assert legacy.action_space == "box_clip"
+    state = random_state(7, 3, rng)
+    noise = np.random.default_rng(1).standard_normal((7, 3, 2))
+    box = legacy.act_normalised(state, torch.as_tensor(noise, dtype=torch.float32)).astype(np.float64)
+    c, s = np.cos(state.goal_heading), np.sin(state.goal_heading)
+    expected = np.stack([c * box[:, 0] - s * box[:, 1], s * box[:, 0] + c * box[:, 1]], axis=1) * state.v_pref[:, None]
+    np.testing.assert_allclose(legacy.act(state, noise=noise), expected, rtol=1e-6, atol=1e-7)
 
 
 def test_actions_are_world_frame(rng):
@@ -48,7 +63,8 @@ def test_actions_are_world_frame(rng):
     state = random_state(3, 2, rng)
     noise = np.random.default_rng(0).standard_normal((3, 2, 2))
     world = policy.act(state, noise=noise)
-    goal = policy.act_normalised(state, torch.as_tensor(noise, dtype=torch.float32)).astype(np.float64)
+    box = policy.act_normalised(state, torch.as_tensor(noise, dtype=torch.float32)).astype(np.float64)
+    goal = box_to_disk(box)
     c, s = np.cos(state.goal_heading), np.sin(state.goal_heading)
     expected = np.stack([c * goal[:, 0] - s * goal[:, 1], s * goal[:, 0] + c * goal[:, 1]], axis=1)
     np.testing.assert_allclose(world, expected * state.v_pref[:, None], rtol=1e-6, atol=1e-7)
