@@ -5,7 +5,7 @@
        friction is aligned with the contact frame only for capsule-plane contacts (first tangent =
        capsule axis = the free roller direction). cone="elliptic" is exact; the pyramid is faster
        and tracks within 1% after wheel radius calibration. -->
-  <option timestep="0.002" integrator="implicitfast" jacobian="sparse" cone="pyramidal"/>
+  <option timestep="0.0025" integrator="implicitfast" jacobian="sparse" cone="pyramidal"/>
 
   <statistic center="0 0 0.2" extent="1.5"/>
 

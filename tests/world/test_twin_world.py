@@ -152,7 +152,7 @@ def test_mujoco_warning_is_reported_with_its_name():
 
 def test_config_validation_names_field():
     with pytest.raises(ValueError, match="step_s"):
-        TwinWorldConfig(step_s=0.025)  # 12.5 physics steps
+        TwinWorldConfig(step_s=0.0035)  # 1.4 physics steps
     with pytest.raises(ValueError, match="crowd_step_s"):
         TwinWorldConfig(crowd_step_s=0.001)
     with pytest.raises(ValueError, match="wheels"):
@@ -161,6 +161,14 @@ def test_config_validation_names_field():
         world = TwinWorld(config())
         world.reset(empty_scenario(), seed=0)
         world.step(Command(vx=0.0, vy=0.0), duration_s=0.003)
+
+
+@pytest.mark.parametrize("wheels", ["rollers", "fast"])
+def test_default_physics_step_divides_the_sensor_and_policy_periods(wheels):
+    # 40 Hz LiDAR (25 ms), the default step call (10 ms), crowd and policy (0.25 s)
+    for period in (0.025, 0.01, 0.25):
+        assert TwinWorldConfig(scene=SceneConfig(wheels=wheels), step_s=period).substeps >= 1
+    assert SceneConfig(wheels=wheels, physics_dt_s=0.002).physics_dt_s == 0.002  # still configurable
 
 
 def test_walls_stop_the_rover():

@@ -105,10 +105,12 @@ def calibrate(config: TwinWorldConfig) -> tuple[float, float]:
 
 
 def write_calibration(
-    radii: dict[str, float], levers: dict[str, float], path: Path = CALIBRATION_FILE, provenance: dict | None = None
+    radii: dict[str, float], levers: dict[str, float], path: Path = CALIBRATION_FILE, provenance: dict | None = None,
+    replace_all: bool = False,
 ) -> None:
-    """Merge effective radii and yaw levers (keys from `calibration_key`) into the calibration file."""
-    data = json.loads(Path(path).read_text()) if Path(path).exists() else {}
+    """Merge effective radii and yaw levers (keys from `calibration_key`) into the calibration file
+    (or, with `replace_all`, write only these)."""
+    data = json.loads(Path(path).read_text()) if Path(path).exists() and not replace_all else {}
     data.setdefault("effective_wheel_radius_m", {}).update({k: float(v) for k, v in radii.items()})
     data.setdefault("effective_yaw_lever_m", {}).update({k: float(v) for k, v in levers.items()})
     if provenance:

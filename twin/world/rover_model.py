@@ -35,6 +35,13 @@ INERTIALS_FILE = MESH_DIR / "inertials.json"
 
 WheelModel = Literal["rollers", "fast"]
 WHEEL_MODELS: tuple[str, ...] = ("rollers", "fast")
+
+#: Physics step per wheel model (s), chosen by the timestep study of ``scripts/bench_twin.py
+#: --timestep-study`` (results/twin/timestep_study.json): the largest step whose trajectories stay
+#: within a few millimetres of a 0.5 ms reference and that divides the 25 ms period of a 40 Hz
+#: LiDAR, the 10 ms default `step`, and the 0.25 s crowd and policy period. Rollers keep a finer
+#: step (their contacts switch from roller to roller); the capsule wheels take 5 ms.
+DEFAULT_PHYSICS_DT_S = {"rollers": 0.0025, "fast": 0.005}
 #: Roller counts for which scripts/make_assets.py generates a roller mesh and inertia.
 ROLLER_COUNTS = tuple(range(8, 21))
 DEFAULT_NUM_ROLLERS = 10
@@ -378,7 +385,7 @@ def scene_xml(
        friction is aligned with the contact frame only for capsule-plane contacts (first tangent =
        capsule axis = the free roller direction). cone="elliptic" is exact; the pyramid is faster
        and tracks within 1% after wheel radius calibration. -->
-  <option timestep="0.002" integrator="implicitfast" jacobian="sparse" cone="pyramidal"/>
+  <option timestep="{DEFAULT_PHYSICS_DT_S[wheels]:g}" integrator="implicitfast" jacobian="sparse" cone="pyramidal"/>
 
   <statistic center="0 0 0.2" extent="1.5"/>
 

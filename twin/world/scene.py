@@ -15,6 +15,7 @@ from twin.world.rover_model import (
     BIT_PEDESTRIAN,
     BIT_WALL,
     DEFAULT_NUM_ROLLERS,
+    DEFAULT_PHYSICS_DT_S,
     FLOOR_CONAFFINITY,
     FLOOR_CONTYPE,
     GROUP_WORLD,
@@ -51,7 +52,8 @@ class SceneConfig:
     wheels: str = "rollers"
     num_rollers: int = DEFAULT_NUM_ROLLERS
     num_pedestrians: int = 0
-    physics_dt_s: float = 0.002
+    #: Physics step (s); None: the wheel model's DEFAULT_PHYSICS_DT_S (resolved at construction).
+    physics_dt_s: float | None = None
     #: Friction cone. Capsule-plane anisotropic friction works with both; elliptic is exact, the
     #: pyramid about twice as fast and (after radius calibration) tracks within 1%.
     cone: str = "pyramidal"
@@ -62,6 +64,8 @@ class SceneConfig:
     def __post_init__(self) -> None:
         if self.wheels not in WHEEL_MODELS:
             raise ValueError(f"SceneConfig.wheels must be one of {WHEEL_MODELS}, got {self.wheels!r}")
+        if self.physics_dt_s is None:
+            object.__setattr__(self, "physics_dt_s", DEFAULT_PHYSICS_DT_S[self.wheels])
         if not (isinstance(self.num_pedestrians, int) and 0 <= self.num_pedestrians <= 99):
             raise ValueError(f"SceneConfig.num_pedestrians must be an int in 0..99, got {self.num_pedestrians!r}")
         if self.cone not in ("pyramidal", "elliptic"):

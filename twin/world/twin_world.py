@@ -29,31 +29,39 @@ from twin.rover.encoders import EncoderConfig, draw_noise, read_counts
 from twin.rover.kinematics import WHEEL_NAMES, wheel_matrix
 from twin.rover.odometry import WheelOdometry
 from twin.world.pedestrians import CrowdDriver, pedestrian_name
-from twin.world.rover_model import ASSET_DIR
+from twin.world.rover_model import ASSET_DIR, DEFAULT_PHYSICS_DT_S
 from twin.world.scene import ROVER_PREFIX, SceneConfig, compile_scene
 from twin.world.stepper import run_physics
 
 CALIBRATION_FILE = ASSET_DIR / "calibration.json"
 
 
-def calibration_key(wheels: str, num_rollers: int) -> str:
-    return "fast" if wheels == "fast" else f"rollers_{num_rollers}"
+def calibration_key(wheels: str, num_rollers: int, physics_dt_s: float | None = None) -> str:
+    """Key of a calibration entry: wheel model, roller count and physics step (soft contacts sink
+    differently at another step), e.g. ``rollers_10@2.5ms`` or ``fast@5ms``."""
+    dt = DEFAULT_PHYSICS_DT_S[wheels] if physics_dt_s is None else physics_dt_s
+    model = "fast" if wheels == "fast" else f"rollers_{num_rollers}"
+    return f"{model}@{1000.0 * dt:g}ms"
 
 
-def calibrated_wheel_radius(wheels: str, num_rollers: int, path: Path = CALIBRATION_FILE) -> float | None:
+def calibrated_wheel_radius(
+    wheels: str, num_rollers: int, physics_dt_s: float | None = None, path: Path = CALIBRATION_FILE
+) -> float | None:
     """Effective wheel radius (m) measured by scripts/bench_twin.py --calibrate, or None."""
-    return _calibrated("effective_wheel_radius_m", wheels, num_rollers, path)
+    return _calibrated("effective_wheel_radius_m", calibration_key(wheels, num_rollers, physics_dt_s), path)
 
 
-def calibrated_yaw_lever(wheels: str, num_rollers: int, path: Path = CALIBRATION_FILE) -> float | None:
+def calibrated_yaw_lever(
+    wheels: str, num_rollers: int, physics_dt_s: float | None = None, path: Path = CALIBRATION_FILE
+) -> float | None:
     """Effective lx + ly (m) measured by scripts/bench_twin.py --calibrate, or None."""
-    return _calibrated("effective_yaw_lever_m", wheels, num_rollers, path)
+    return _calibrated("effective_yaw_lever_m", calibration_key(wheels, num_rollers, physics_dt_s), path)
 
 
-def _calibrated(field_name: str, wheels: str, num_rollers: int, path: Path) -> float | None:
+def _calibrated(field_name: str, key: str, path: Path) -> float | None:
     if not Path(path).exists():
         return None
-    value = json.loads(Path(path).read_text()).get(field_name, {}).get(calibration_key(wheels, num_rollers))
+    value = json.loads(Path(path).read_text()).get(field_name, {}).get(key)
     return None if value is None else float(value)
 
 
@@ -70,8 +78,8 @@ class TwinWorldConfig:
     """The twin world: scene, rates, rover control and sensing, crowd behaviour."""
 
     scene: SceneConfig = SceneConfig()
-    #: Default simulated time per `step` call (s); an integer multiple of the physics step. (The
-    #: 40 Hz LiDAR period, 25 ms, is not a multiple of the 2 ms physics step.)
+    #: Default simulated time per `step` call (s); an integer multiple of the physics step (the
+    #: default steps, 2.5 and 5 ms, also divide the 25 ms period of a 40 Hz LiDAR).
     step_s: float = 0.01
     #: ORCA update period of the pedestrians (s); CrowdNav's 0.25 s. Integer multiple of physics.
     crowd_step_s: float = 0.25
@@ -165,12 +173,12 @@ class TwinWorld:
         geometry = design.mecanum_geometry()
         radius = config.wheel_radius_m
         if radius is None:
-            radius = calibrated_wheel_radius(config.scene.wheels, config.scene.num_rollers)
+            radius = calibrated_wheel_radius(config.scene.wheels, config.scene.num_rollers, config.scene.physics_dt_s)
         if radius is not None:
             geometry = geometry.with_wheel_radius(radius)
         lever = config.yaw_lever_m
         if lever is None:
-            lever = calibrated_yaw_lever(config.scene.wheels, config.scene.num_rollers)
+            lever = calibrated_yaw_lever(config.scene.wheels, config.scene.num_rollers, config.scene.physics_dt_s)
         self.geometry = geometry if lever is None else geometry.with_yaw_lever(lever)
         self._ik = wheel_matrix(self.geometry)  # inverse kinematics, cached: it runs every step
         self._default_substeps = config.substeps
