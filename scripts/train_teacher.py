@@ -303,6 +303,8 @@ class Trainer:
         self.loss_acc: dict[str, list[float]] = {}
         self.last_log = 0.0
         self.commands: list[str] = []
+        self.git_commit = git_commit()  # of the code that trains, not of whatever HEAD is at ship time
+        self.tensorboard = open_tensorboard(self.out)
 
     def set_lr(self, factor: float) -> None:
         for opt, lr in ((self.actor_opt, self.args.actor_lr), (self.critic_opt, self.args.critic_lr)):
@@ -399,7 +401,16 @@ class Trainer:
         self.loss_acc = {}
         self.recent = self.recent[-400:]
         self._append_csv(self.out / "metrics.csv", row)
+        self._log_tensorboard("train", row)
         return row
+
+    def _log_tensorboard(self, prefix: str, row: dict) -> None:
+        if self.tensorboard is None:
+            return
+        for k, v in row.items():
+            if isinstance(v, (int, float)) and k != "updates":
+                self.tensorboard.add_scalar(f"{prefix}/{k}", v, global_step=int(row.get("updates", self.updates)))
+        self.tensorboard.flush()
 
     @staticmethod
     def _append_csv(path: Path, row: dict) -> None:
@@ -563,6 +574,7 @@ class Trainer:
                 if isinstance(summ["mean_time_to_goal_s"], dict) else summ["mean_time_to_goal_s"]
         row["eval_s"] = round(time.monotonic() - t0, 1)
         self._append_csv(self.out / "eval.csv", row)
+        self._log_tensorboard("eval", row)
         score = 0.5 * (row["success_visible"] + row["success_invisible"])
         times = [float(row[f"time_to_goal_{v}"]) for v in ("visible", "invisible")]
         times = [t for t in times if np.isfinite(t)]
@@ -592,7 +604,7 @@ class Trainer:
             },
             "command": self.command(),
             "commands": self.commands,
-            "git_commit": git_commit(),
+            "git_commit": self.git_commit,
             "training": {
                 "wall_clock_minutes": round(self.minutes(), 2), "updates": self.updates,
                 "env_steps": self.env_steps, "episodes": self.episodes, "demo_episodes": self.args.demo_episodes,
@@ -619,6 +631,16 @@ class Trainer:
                                 "q_mean", "actor_loss", "collect_ms", "update_ms") if k in row and row[k] != ""]
             pbar.write(f"[{row['minutes']:.1f} min {row['phase']}] " + " ".join(f"{k}={row[k]}" for k in keys))
         self.maybe_checkpoint()
+
+
+def open_tensorboard(out: Path):
+    """A TensorBoard SummaryWriter under out/tensorboard when the tensorboard package is installed, else None
+    (metrics.csv and eval.csv are always written)."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        return None
+    return SummaryWriter(log_dir=str(out / "tensorboard"))
 
 
 def tqdm_write(msg: str) -> None:
