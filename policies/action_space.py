@@ -1,20 +1,23 @@
-"""The action space shared by every learned policy: a box the networks live in, mapped onto the speed disk.
+"""The action space shared by every learned policy, and the projection samplers apply at every step.
 
-Diffusion and flow samplers work in the box ``x in [-1, 1]^2`` (DDPM clips to it at every step).
-The robot is holonomic with ``|v| <= v_pref``, a disk. How the box becomes the disk matters:
-
-``"box_clip"`` (legacy, the first shipped teacher)
-    ``v = v_pref * x`` in the goal frame, the world then clips the norm to v_pref. Every point of
-    the box outside the disk is a full-speed action, and the corners are the largest such region:
-    a Q-gradient that asks for speed drives the samples into the corners, i.e. a constant 45-degree
-    bearing to the goal. The first teacher did exactly that (median action angle -45 degrees,
-    40% of actions in a corner) and drove spiral arcs of 11-12.5 m for an 8 m crossing.
+A policy's native action is the goal-frame velocity divided by v_pref (x toward the goal). The
+robot is holonomic with ``|v| <= v_pref``: a disk. Diffusion samplers keep their running sample
+inside the action domain after every step (the QSM reference code clips to a box), and what that
+projection looks like decides where a strong Q-gradient piles the samples up:
 
 ``"disk"`` (default)
-    Fong's elliptical grid mapping ``u = x sqrt(1 - y^2/2)``, ``v = y sqrt(1 - x^2/2)``: a smooth
-    bijection of the box onto the unit disk that sends the box boundary onto the circle, so every
-    heading is reachable at full speed from the boundary and no direction is favoured. Its inverse
-    turns demonstrations (world velocities) into box actions exactly.
+    The unit disk itself, projected radially (``x / max(1, |x|)``). The projection commutes with
+    rotations: a Q-gradient pushing outward leaves the sample on the full-speed circle, and its
+    tangential part moves it to the best heading. No heading is special.
+
+``"box_clip"`` (legacy, the first shipped teacher)
+    The box ``[-1, 1]^2`` clamped per axis; the world then clips the speed to v_pref. A clamped
+    corner absorbs every push inside a 90-degree cone, so an outward Q-gradient parks samples in
+    the corners: the first teacher drove at a constant 45-degree bearing to its goal (median
+    action angle -45 degrees, 40% of its actions in a corner) and took spiral arcs of 11-12.5 m
+    for an 8 m crossing. Mapping the box onto the disk (an elliptical grid map) does not help: the
+    corners stay sticky, and such a run collapsed within 5 online minutes into driving away from
+    the goal at -135 degrees (``runs/teacher_ellgrid_collapsed``; see README).
 
 Functions accept numpy arrays or torch tensors (..., 2) and return the same kind.
 """
@@ -29,43 +32,6 @@ from twin.geometry import goal_from_world, world_from_goal
 
 ACTION_SPACES = ("disk", "box_clip")
 DEFAULT_ACTION_SPACE = "disk"
-_SQRT2 = 2.0**0.5
-
-
-def _lib(x: Any):
-    if isinstance(x, np.ndarray):
-        return np
-    import torch
-
-    if isinstance(x, torch.Tensor):
-        return torch
-    raise TypeError(f"expected a numpy array or torch tensor, got {type(x).__name__}")
-
-
-def _sqrt_pos(lib, v):
-    return lib.sqrt(lib.clip(v, 0.0, None))
-
-
-def box_to_disk(x):
-    """Elliptical grid map of box points (..., 2) in [-1, 1]^2 onto the unit disk (inputs clipped to the box)."""
-    lib = _lib(x)
-    x = lib.clip(x, -1.0, 1.0)
-    a, b = x[..., 0], x[..., 1]
-    u = a * _sqrt_pos(lib, 1.0 - 0.5 * b * b)
-    v = b * _sqrt_pos(lib, 1.0 - 0.5 * a * a)
-    return lib.stack([u, v], -1)
-
-
-def disk_to_box(u):
-    """Inverse of :func:`box_to_disk`; points outside the unit disk are first scaled onto its circle."""
-    lib = _lib(u)
-    norm = lib.sqrt((u * u).sum(-1, keepdims=True) if lib is np else (u * u).sum(-1, keepdim=True))
-    u = u / lib.clip(norm, 1.0, None)
-    p, q = u[..., 0], u[..., 1]
-    d = p * p - q * q
-    a = 0.5 * _sqrt_pos(lib, 2.0 + d + 2.0 * _SQRT2 * p) - 0.5 * _sqrt_pos(lib, 2.0 + d - 2.0 * _SQRT2 * p)
-    b = 0.5 * _sqrt_pos(lib, 2.0 - d + 2.0 * _SQRT2 * q) - 0.5 * _sqrt_pos(lib, 2.0 - d - 2.0 * _SQRT2 * q)
-    return lib.clip(lib.stack([a, b], -1), -1.0, 1.0)
 
 
 def check_action_space(name: str) -> str:
@@ -74,23 +40,35 @@ def check_action_space(name: str) -> str:
     return name
 
 
-def box_to_velocity(x: np.ndarray, v_pref: np.ndarray, goal_heading: np.ndarray, space: str) -> np.ndarray:
-    """Box actions (B, 2) -> world-frame velocities (B, 2) in m/s, float64.
+def project(x: Any, space: str) -> Any:
+    """Nearest point of the action domain: radial projection onto the unit disk, or per-axis clamp."""
+    check_action_space(space)
+    if isinstance(x, np.ndarray):
+        if space == "box_clip":
+            return np.clip(x, -1.0, 1.0)
+        return x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1.0)
+    import torch
+
+    if not isinstance(x, torch.Tensor):
+        raise TypeError(f"expected a numpy array or torch tensor, got {type(x).__name__}")
+    if space == "box_clip":
+        return x.clamp(-1.0, 1.0)
+    return x / x.norm(dim=-1, keepdim=True).clamp_min(1.0)
+
+
+def to_velocity(x: np.ndarray, v_pref: np.ndarray, goal_heading: np.ndarray, space: str) -> np.ndarray:
+    """Actions (B, 2) -> world-frame velocities (B, 2) in m/s, float64.
 
     ``"disk"``: |v| <= v_pref exactly. ``"box_clip"``: each goal-frame axis within v_pref (the world
     clips the norm).
     """
-    check_action_space(space)
-    x = np.asarray(x, dtype=np.float64)
-    goal = box_to_disk(x) if space == "disk" else np.clip(x, -1.0, 1.0)
+    goal = project(np.asarray(x, dtype=np.float64), space)
     v_goal = goal * np.asarray(v_pref, dtype=np.float64)[:, None]
     return world_from_goal(v_goal, np.asarray(goal_heading, dtype=np.float64))
 
 
-def velocity_to_box(v_world: np.ndarray, v_pref: np.ndarray, goal_heading: np.ndarray, space: str) -> np.ndarray:
-    """World-frame velocities (B, 2) -> box actions (B, 2), the inverse of :func:`box_to_velocity`
-    on velocities the robot can execute (|v| <= v_pref)."""
-    check_action_space(space)
+def from_velocity(v_world: np.ndarray, v_pref: np.ndarray, goal_heading: np.ndarray, space: str) -> np.ndarray:
+    """World-frame velocities (B, 2) -> actions (B, 2): the inverse of :func:`to_velocity` for
+    velocities in the domain, the projection of the others."""
     goal = goal_from_world(np.asarray(v_world, dtype=np.float64), np.asarray(goal_heading, dtype=np.float64))
-    goal = goal / np.asarray(v_pref, dtype=np.float64)[:, None]
-    return disk_to_box(goal) if space == "disk" else np.clip(goal, -1.0, 1.0)
+    return project(goal / np.asarray(v_pref, dtype=np.float64)[:, None], space)

@@ -37,7 +37,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from policies.action_space import box_to_velocity, velocity_to_box
+from policies.action_space import from_velocity, project, to_velocity
 from policies.checkpoint import load_checkpoint, pack, save_checkpoint, unpack
 from policies.nets import EncoderConfig, state_arrays, state_tensors
 from policies.teacher.diffusion import Schedule
@@ -136,7 +136,7 @@ class Args:
     grad_clip: float = 10.0
     """global gradient-norm clip of both optimisers"""
     action_space: str = "disk"
-    """map of the networks' box actions onto velocities (policies.action_space): disk or box_clip (legacy)"""
+    """action domain of the networks and samplers (policies.action_space): disk or box_clip (legacy)"""
 
     # logging, evaluation, checkpoints
     log_every_s: float = 30.0
@@ -455,7 +455,7 @@ class Trainer:
         done_episodes = 0
         while done_episodes < args.demo_episodes:
             a_world = np.asarray(orca.act(obs), dtype=np.float64)
-            a_norm = velocity_to_box(a_world, obs.v_pref, obs.goal_heading, args.action_space)
+            a_norm = from_velocity(a_world, obs.v_pref, obs.goal_heading, args.action_space)
             obs, done_episodes = self._env_step(world, acc, obs, a_world, a_norm, done_episodes)
         self.demo_transitions = len(self.buffer)
         self.phase, self.phase_updates = "bc", 0
@@ -464,7 +464,8 @@ class Trainer:
         state = state_arrays(obs)
         next_obs, reward, terminated, truncated, info = world.step(a_world)
         final = state_arrays(info["final_obs"])
-        batch = acc.step(state, np.clip(a_norm, -1.0, 1.0), reward, step_discount(obs.v_pref), terminated,
+        a_stored = project(np.asarray(a_norm, dtype=np.float32), self.args.action_space)
+        batch = acc.step(state, a_stored, reward, step_discount(obs.v_pref), terminated,
                          truncated, state_arrays(next_obs), final)
         if batch is not None:
             self.buffer.add(batch)
@@ -498,7 +499,8 @@ class Trainer:
     def critic_update(self, b: dict, tau: float) -> float:
         a = self.args
         next_a = next_actions(self.actor, self.schedule, b["next_s"], num_steps=a.target_ddim_steps,
-                              noise_std=a.target_noise, noise_clip=a.target_noise_clip, generator=self.torch_loss)
+                              noise_std=a.target_noise, noise_clip=a.target_noise_clip, generator=self.torch_loss,
+                              space=a.action_space)
         loss, q1 = critic_loss(self.critic, self.target_critic, b["s"], b["a"], b["ret"], b["discount"],
                                b["next_s"], next_a)
         self._step_opt(self.critic_opt, self.critic, loss)
@@ -537,8 +539,9 @@ class Trainer:
             t0 = time.monotonic()
             s = state_tensors(obs)
             noise = torch.randn((obs.batch_size, args.collect_nfe, 2), generator=self.torch_act)
-            a_norm = sample_actions(self.actor, self.schedule, s, noise, nfe=args.collect_nfe, sampler="ddpm").numpy()
-            a_world = box_to_velocity(a_norm, obs.v_pref, obs.goal_heading, args.action_space)
+            a_norm = sample_actions(self.actor, self.schedule, s, noise, nfe=args.collect_nfe, sampler="ddpm",
+                                    space=args.action_space).numpy()
+            a_world = to_velocity(a_norm, obs.v_pref, obs.goal_heading, args.action_space)
             obs, _ = self._env_step(world, acc, obs, a_world, a_norm, 0)
             steps += 1
             t1 = time.monotonic()
@@ -598,8 +601,8 @@ class Trainer:
             "normalisation": {
                 "joint_feature_scale": list(FEATURE_SCALE), "robot_feature_scale": list(ROBOT_SCALE),
                 "action_space": self.args.action_space,
-                "action": ("box [-1, 1]^2 mapped onto the goal-frame velocity disk |v| <= v_pref by the elliptical "
-                           "grid map" if self.args.action_space == "disk" else
+                "action": ("goal-frame velocity divided by v_pref, projected onto the unit disk"
+                           if self.args.action_space == "disk" else
                            "goal-frame velocity divided by v_pref, clipped to the box [-1, 1]^2"),
             },
             "command": self.command(),

@@ -9,8 +9,9 @@ Time convention (shared by training and every sampler, tested in tests/policies)
 * A k-step sampler visits ``t_0 = T-1 > t_1 > ... > t_{k-1} = 0`` (:func:`sampling_timesteps`) and
   then jumps to level -1; each visit is one network evaluation, so NFE = k. With k = T it is the
   plain T-step chain of the QSM/IDQL reference code.
-* Actions live in the normalised box ``[-1, 1]^2`` (goal-frame velocity divided by v_pref); both
-  samplers clip the running sample to the box after every step, as the QSM reference code does.
+* Actions are goal-frame velocities divided by v_pref; both samplers project the running sample
+  onto the action domain after every step (``policies.action_space.project``: the unit disk by
+  default, or the legacy box, as the QSM reference code clips).
 
 Noise layout of both samplers: ``noise`` has shape (B, k, 2); ``noise[:, 0]`` is the starting
 sample x_{T-1}, ``noise[:, i]`` (i >= 1) the fresh Gaussian that DDPM adds after its step i-1
@@ -24,6 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+
+from policies.action_space import DEFAULT_ACTION_SPACE, project
 
 EpsFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -97,13 +100,14 @@ def ddpm_sample(
     schedule: Schedule,
     num_steps: int,
     *,
-    clip: float = 1.0,
+    space: str = DEFAULT_ACTION_SPACE,
     variance: str = "large",
 ) -> torch.Tensor:
     """Ancestral DDPM sampling with `num_steps` network calls over a sub-sampled schedule.
 
     noise: (B, num_steps, 2) (see the module docstring). variance "large" uses sigma^2 = beta_eff
-    (the QSM/IDQL reference), "small" the posterior variance. Returns (B, 2) in [-clip, clip].
+    (the QSM/IDQL reference), "small" the posterior variance. Returns (B, 2) in the action domain
+    of `space`.
     """
     _check_noise(noise, num_steps)
     if noise.shape[1] != num_steps:
@@ -123,7 +127,7 @@ def ddpm_sample(
         if s >= 0:
             var = beta_eff if variance == "large" else beta_eff * (1.0 - ab_s) / (1.0 - ab_t)
             x = x + np.sqrt(var) * noise[:, i + 1]
-        x = x.clamp(-clip, clip)
+        x = project(x, space)
     return x
 
 
@@ -134,7 +138,7 @@ def ddim_sample(
     schedule: Schedule,
     num_steps: int,
     *,
-    clip: float = 1.0,
+    space: str = DEFAULT_ACTION_SPACE,
 ) -> torch.Tensor:
     """Deterministic DDIM (eta = 0, the probability-flow ODE) with `num_steps` network calls.
 
@@ -151,5 +155,5 @@ def ddim_sample(
         eps = eps_fn(x, torch.full((batch,), t, dtype=torch.long, device=x.device))
         x0 = (x - np.sqrt(1.0 - ab_t) * eps) / np.sqrt(ab_t)
         x = np.sqrt(ab_s) * x0 + np.sqrt(1.0 - ab_s) * eps
-        x = x.clamp(-clip, clip)
+        x = project(x, space)
     return x

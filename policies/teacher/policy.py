@@ -5,7 +5,7 @@
 DDPM ancestral (the training sampler) or DDIM (eta = 0, the probability-flow ODE). The actor
 works in the goal frame on actions normalised by v_pref; :meth:`TeacherPolicy.act` returns
 world-frame velocities in m/s through the checkpoint's action space (``policies.action_space``:
-the box mapped onto the speed disk; checkpoints written before it existed use ``box_clip``).
+the speed disk; checkpoints written before it existed use the legacy ``box_clip``).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from policies.action_space import DEFAULT_ACTION_SPACE, box_to_velocity, check_action_space
+from policies.action_space import DEFAULT_ACTION_SPACE, check_action_space, to_velocity
 from policies.checkpoint import CheckpointError, load_checkpoint
 from policies.nets import StateTensors, state_tensors
 from policies.teacher.diffusion import Schedule, ddim_sample, ddpm_sample
@@ -31,9 +31,10 @@ SAMPLERS = ("ddpm", "ddim")
 
 @torch.no_grad()
 def sample_actions(
-    actor: Actor, schedule: Schedule, s: StateTensors, noise: torch.Tensor, *, nfe: int, sampler: str
+    actor: Actor, schedule: Schedule, s: StateTensors, noise: torch.Tensor, *, nfe: int, sampler: str,
+    space: str = DEFAULT_ACTION_SPACE,
 ) -> torch.Tensor:
-    """Normalised goal-frame actions (B, 2) in [-1, 1]^2; the state is encoded once for all steps."""
+    """Normalised goal-frame actions (B, 2) in the domain of `space`; the state is encoded once for all steps."""
     c = actor.condition(actor.encode(s))
     table = actor.time_table()
 
@@ -41,9 +42,9 @@ def sample_actions(
         return actor.eps_from(c, x, t, table)
 
     if sampler == "ddpm":
-        return ddpm_sample(eps_fn, noise, schedule, nfe)
+        return ddpm_sample(eps_fn, noise, schedule, nfe, space=space)
     if sampler == "ddim":
-        return ddim_sample(eps_fn, noise, schedule, nfe)
+        return ddim_sample(eps_fn, noise, schedule, nfe, space=space)
     raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
 
 
@@ -91,9 +92,10 @@ class TeacherPolicy:
         return (batch, self.nfe, 2)
 
     def act_normalised(self, state: NavState, noise: torch.Tensor) -> np.ndarray:
-        """Box actions (B, 2) float32 in [-1, 1]^2 (before the action-space map), for explicit noise."""
+        """Goal-frame actions divided by v_pref (B, 2) float32, in the action domain, for explicit noise."""
         s = state_tensors(state, self.device)
-        x = sample_actions(self.actor, self.schedule, s, noise.to(self.device), nfe=self.nfe, sampler=self.sampler)
+        x = sample_actions(self.actor, self.schedule, s, noise.to(self.device), nfe=self.nfe, sampler=self.sampler,
+                           space=self.action_space)
         return x.cpu().numpy()
 
     def act(
@@ -111,7 +113,7 @@ class TeacherPolicy:
             if not ok:
                 raise ValueError(f"noise must have shape {self.noise_shape(b)}, got {tuple(noise_t.shape)}")
         x = self.act_normalised(state, noise_t)
-        return box_to_velocity(x, state.v_pref, state.goal_heading, self.action_space)
+        return to_velocity(x, state.v_pref, state.goal_heading, self.action_space)
 
 
 def actor_from_tensors(tensors: dict[str, torch.Tensor], config: TeacherConfig) -> Actor:

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import torch
 from torch.nn import functional as F
 
+from policies.action_space import DEFAULT_ACTION_SPACE, project
 from policies.nets import StateTensors
 from policies.teacher.diffusion import Schedule, ddim_sample
 from policies.teacher.model import Actor, TwinCritic
@@ -123,15 +124,17 @@ def next_actions(
     noise_std: float,
     noise_clip: float,
     generator: torch.Generator,
+    space: str = DEFAULT_ACTION_SPACE,
 ) -> torch.Tensor:
-    """Target-policy actions for the critic: k-step DDIM sample + clipped Gaussian (TD3 smoothing)."""
+    """Target-policy actions for the critic: k-step DDIM sample + clipped Gaussian (TD3 smoothing),
+    projected onto the action domain."""
     b = s.batch_size
     start = torch.randn((b, 2), generator=generator)
     c = actor.condition(actor.encode(s))
     table = actor.time_table()
-    a = ddim_sample(lambda x, t: actor.eps_from(c, x, t, table), start, schedule, num_steps)
+    a = ddim_sample(lambda x, t: actor.eps_from(c, x, t, table), start, schedule, num_steps, space=space)
     smooth = (torch.randn((b, 2), generator=generator) * noise_std).clamp(-noise_clip, noise_clip)
-    return (a + smooth).clamp(-1.0, 1.0)
+    return project(a + smooth, space)
 
 
 def critic_loss(

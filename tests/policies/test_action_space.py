@@ -1,49 +1,28 @@
-"""The box-to-disk action map: a smooth bijection, boundary onto the circle, exact inverses, no favoured heading."""
+"""The action domain: radial projection onto the speed disk (no favoured heading) and the legacy box."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
-from policies.action_space import box_to_disk, box_to_velocity, disk_to_box, velocity_to_box
-
-unit = st.floats(-1.0, 1.0, allow_nan=False)
+from policies.action_space import from_velocity, project, to_velocity
+from policies.teacher.diffusion import Schedule, ScheduleConfig, ddpm_sample
 
 
-@settings(max_examples=300, deadline=None)
-@given(unit, unit)
-def test_box_to_disk_is_a_bijection_onto_the_unit_disk(a, b):
-    x = np.array([a, b])
-    u = box_to_disk(x)
-    assert np.linalg.norm(u) <= 1.0 + 1e-12
-    np.testing.assert_allclose(disk_to_box(u), x, atol=1e-6)
+def test_disk_projection_is_radial_and_keeps_inside_points():
+    x = np.array([[2.0, 0.0], [3.0, 4.0], [0.3, -0.4]])
+    np.testing.assert_allclose(project(x, "disk"), [[1.0, 0.0], [0.6, 0.8], [0.3, -0.4]])
+    np.testing.assert_allclose(project(torch.as_tensor(x), "disk").numpy(), project(x, "disk"))
+    np.testing.assert_allclose(project(x, "box_clip"), [[1.0, 0.0], [1.0, 1.0], [0.3, -0.4]])
 
 
-def test_the_box_boundary_is_the_full_speed_circle_in_every_direction():
-    s = np.linspace(-1.0, 1.0, 401)
-    one = np.ones_like(s)
-    boundary = np.concatenate([np.stack(p, 1) for p in ((one, s), (-one, s), (s, one), (s, -one))])
-    u = box_to_disk(boundary)
-    np.testing.assert_allclose(np.linalg.norm(u, axis=1), 1.0, atol=1e-12)
-    heading = np.sort(np.degrees(np.arctan2(u[:, 1], u[:, 0])))
-    assert np.max(np.diff(heading)) < 1.0  # no heading is missing from the full-speed set
-    # corners are the 45-degree full-speed headings, edge midpoints the axes (not sqrt(2) v_pref)
-    np.testing.assert_allclose(box_to_disk(np.array([[1.0, 1.0], [1.0, 0.0]])),
-                               [[2**-0.5, 2**-0.5], [1.0, 0.0]], atol=1e-12)
-
-
-def test_disk_to_box_scales_points_outside_the_disk_onto_the_circle():
-    np.testing.assert_allclose(disk_to_box(np.array([[2.0, 0.0], [0.0, -3.0]])), [[1.0, 0.0], [0.0, -1.0]])
-
-
-def test_numpy_and_torch_agree():
-    x = np.random.default_rng(0).uniform(-1, 1, (1000, 2))
-    t = torch.as_tensor(x)
-    np.testing.assert_allclose(box_to_disk(t).numpy(), box_to_disk(x), atol=1e-12)
-    np.testing.assert_allclose(disk_to_box(box_to_disk(t)).numpy(), x, atol=1e-6)
+def test_disk_projection_commutes_with_rotation():
+    rng = np.random.default_rng(0)
+    x = rng.normal(0, 2, (200, 2))
+    a = rng.uniform(-np.pi, np.pi)
+    rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    np.testing.assert_allclose(project(x @ rot.T, "disk"), project(x, "disk") @ rot.T, atol=1e-12)
 
 
 @pytest.mark.parametrize("space", ["disk", "box_clip"])
@@ -55,11 +34,30 @@ def test_velocity_round_trip(space):
     radius = np.sqrt(rng.uniform(0, 1, b)) * (1.0 if space == "disk" else 2**-0.5)
     angle = rng.uniform(-np.pi, np.pi, b)
     v = np.stack([np.cos(angle), np.sin(angle)], 1) * (radius * v_pref)[:, None]
-    x = velocity_to_box(v, v_pref, heading, space)
-    assert np.all(np.abs(x) <= 1.0)
-    np.testing.assert_allclose(box_to_velocity(x, v_pref, heading, space), v, atol=1e-6)
+    x = from_velocity(v, v_pref, heading, space)
+    np.testing.assert_allclose(to_velocity(x, v_pref, heading, space), v, atol=1e-9)
+
+
+def test_a_constant_outward_push_parks_box_samples_in_corners_but_not_disk_samples():
+    """The failure of the first teacher in miniature: a denoiser whose output pushes every sample
+    outward in its own direction (as a normalised Q-gradient asking for speed does) ends on the
+    domain boundary; the clamped box turns that into its four corners, the disk keeps every heading."""
+    sch = Schedule(ScheduleConfig())
+    noise = torch.as_tensor(np.random.default_rng(2).standard_normal((2000, 100, 2)), dtype=torch.float32)
+
+    def push(x, t):  # eps = -2 x / |x|: x moves outward along itself at every step
+        return -2.0 * x / x.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+
+    box = ddpm_sample(push, noise, sch, 100, space="box_clip").numpy()
+    disk = ddpm_sample(push, noise, sch, 100, space="disk").numpy()
+    corner = np.all(np.abs(box) > 0.999, axis=1).mean()
+    assert corner > 0.7  # measured 0.81
+    assert np.quantile(np.linalg.norm(disk, axis=1), 0.01) > 0.999  # on the full-speed circle
+    heading = np.degrees(np.arctan2(disk[:, 1], disk[:, 0]))
+    counts, _ = np.histogram(heading, bins=12, range=(-180, 180))
+    assert counts.min() > 0.5 * counts.mean()  # roughly uniform headings
 
 
 def test_unknown_action_space_is_refused():
     with pytest.raises(ValueError, match="action space"):
-        box_to_velocity(np.zeros((1, 2)), np.ones(1), np.zeros(1), "square")
+        to_velocity(np.zeros((1, 2)), np.ones(1), np.zeros(1), "square")

@@ -9,7 +9,6 @@ import pytest
 import torch
 from conftest import random_state, tiny_config
 
-from policies.action_space import box_to_disk
 from policies.base import make_policy
 from policies.checkpoint import CheckpointError, load_checkpoint, pack, save_checkpoint, unpack
 from policies.teacher.model import Actor
@@ -63,8 +62,8 @@ def test_actions_are_world_frame(rng):
     state = random_state(3, 2, rng)
     noise = np.random.default_rng(0).standard_normal((3, 2, 2))
     world = policy.act(state, noise=noise)
-    box = policy.act_normalised(state, torch.as_tensor(noise, dtype=torch.float32)).astype(np.float64)
-    goal = box_to_disk(box)
+    goal = policy.act_normalised(state, torch.as_tensor(noise, dtype=torch.float32)).astype(np.float64)
+    assert np.all(np.linalg.norm(goal, axis=1) <= 1.0 + 1e-6)
     c, s = np.cos(state.goal_heading), np.sin(state.goal_heading)
     expected = np.stack([c * goal[:, 0] - s * goal[:, 1], s * goal[:, 0] + c * goal[:, 1]], axis=1)
     np.testing.assert_allclose(world, expected * state.v_pref[:, None], rtol=1e-6, atol=1e-7)
