@@ -133,6 +133,11 @@ class Args:
     """clip of the TD3 target smoothing noise"""
     collect_nfe: int = 100
     """DDPM steps of the behaviour policy online"""
+    explore_noise: float = 0.0
+    """std of Gaussian noise added to the behaviour actions online (normalised units, then projected
+    onto the action domain); the noisy action is what the world executes and the buffer stores"""
+    explore_noise_final: float = -1.0
+    """std at the end of the budget, linear from explore_noise (negative: constant explore_noise)"""
     grad_clip: float = 10.0
     """global gradient-norm clip of both optimisers"""
     action_space: str = "disk"
@@ -164,6 +169,8 @@ class Args:
         from policies.action_space import check_action_space
 
         check_action_space(self.action_space)
+        if not self.explore_noise >= 0.0:
+            raise ValueError(f"Args.explore_noise must be >= 0, got {self.explore_noise}")
         if self.scenario not in ("circle", "square"):
             raise ValueError(f"Args.scenario must be circle or square, got {self.scenario!r}")
         if self.smoke:
@@ -541,6 +548,10 @@ class Trainer:
             noise = torch.randn((obs.batch_size, args.collect_nfe, 2), generator=self.torch_act)
             a_norm = sample_actions(self.actor, self.schedule, s, noise, nfe=args.collect_nfe, sampler="ddpm",
                                     space=args.action_space).numpy()
+            sigma = self.explore_std(start_min)
+            if sigma > 0.0:
+                jitter = torch.randn((obs.batch_size, 2), generator=self.torch_act).numpy() * sigma
+                a_norm = project(a_norm + jitter.astype(np.float32), args.action_space)
             a_world = to_velocity(a_norm, obs.v_pref, obs.goal_heading, args.action_space)
             obs, _ = self._env_step(world, acc, obs, a_world, a_norm, 0)
             steps += 1
@@ -555,10 +566,19 @@ class Trainer:
             t2 = time.monotonic()
             t_collect += t1 - t0
             t_update += t2 - t1
-            self.log_loss(collect_ms=1000 * (t1 - t0), update_ms=1000 * (t2 - t1) / max(args.updates_per_step, 1))
+            self.log_loss(collect_ms=1000 * (t1 - t0), update_ms=1000 * (t2 - t1) / max(args.updates_per_step, 1),
+                          explore_std=self.explore_std(start_min))
             self._tick(pbar)
             if self.minutes() - self.last_eval_min >= args.eval_every_minutes:
                 self.periodic_eval()
+
+    def explore_std(self, start_min: float) -> float:
+        """Exploration noise std now: explore_noise, decaying linearly to explore_noise_final over the budget."""
+        a = self.args
+        if a.explore_noise_final < 0.0:
+            return a.explore_noise
+        progress = min(max((self.minutes() - start_min) / max(a.max_minutes - start_min, 1e-9), 0.0), 1.0)
+        return a.explore_noise + (a.explore_noise_final - a.explore_noise) * progress
 
     # evaluation and checkpoints -----------------------------------------------------------------
     def periodic_eval(self) -> dict:
