@@ -140,6 +140,10 @@ class Args:
     """std at the end of the budget, linear from explore_noise (negative: constant explore_noise)"""
     grad_clip: float = 10.0
     """global gradient-norm clip of both optimisers"""
+    actor_ema: float = 0.0
+    """decay of an exponential moving average of the actor's weights, updated after every online actor
+    update; when > 0 the periodic evaluations, the selection and the shipped weights use the average
+    (collection keeps the live actor). 0: off"""
     action_space: str = "disk"
     """action domain of the networks and samplers (policies.action_space): disk or box_clip (legacy)"""
 
@@ -287,6 +291,7 @@ class Trainer:
         self.critic = TwinCritic(self.config)
         self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=args.actor_lr)
+        self.ema_actor = copy.deepcopy(self.actor).requires_grad_(False) if args.actor_ema > 0.0 else None
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=args.critic_lr)
         self.rms = RunningRMS(args.rms_decay)
         self.buffer: ReplayBuffer | None = None
@@ -334,6 +339,7 @@ class Trainer:
             "actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
             "target_critic": self.target_critic.state_dict(), "actor_opt": self.actor_opt.state_dict(),
             "critic_opt": self.critic_opt.state_dict(), "torch_loss": self.torch_loss.get_state(),
+            **({"ema_actor": self.ema_actor.state_dict()} if self.ema_actor is not None else {}),
             "torch_act": self.torch_act.get_state(),
         })
         meta = {
@@ -355,6 +361,8 @@ class Trainer:
         tensors, meta = load_checkpoint(self.out / "resume")
         state = unpack(meta["tree"], tensors)
         self.actor.load_state_dict(state["actor"])
+        if self.ema_actor is not None:
+            self.ema_actor.load_state_dict(state.get("ema_actor", state["actor"]))
         self.critic.load_state_dict(state["critic"])
         self.target_critic.load_state_dict(state["target_critic"])
         self.actor_opt.load_state_dict(state["actor_opt"])
@@ -523,12 +531,16 @@ class Trainer:
             self._tick(pbar)
         if self.phase_updates >= self.args.critic_updates:
             self.target_critic.load_state_dict(self.critic.state_dict())
+            if self.ema_actor is not None:
+                self.ema_actor.load_state_dict(self.actor.state_dict())  # the average starts from the BC actor
             self.phase, self.phase_updates = "online", 0
 
     def actor_update(self, b: dict) -> None:
         loss, info = qsm_actor_loss(self.actor, self.critic, self.schedule, b["s"], b["a"], self.rms,
                                     q_coef=self.args.q_coef, bc_coef=self.args.bc_coef, generator=self.torch_loss)
         self._step_opt(self.actor_opt, self.actor, loss)
+        if self.ema_actor is not None:
+            soft_update(self.ema_actor, self.actor, 1.0 - self.args.actor_ema)
         self.log_loss(actor_loss=info.loss, grad_rms=info.grad_rms, target_shift=info.target_shift)
 
     def train_online(self, pbar) -> None:
@@ -572,6 +584,11 @@ class Trainer:
             if self.minutes() - self.last_eval_min >= args.eval_every_minutes:
                 self.periodic_eval()
 
+    @property
+    def shipped_actor(self) -> Actor:
+        """The actor that is evaluated, selected and shipped: the weight average when actor_ema > 0."""
+        return self.ema_actor if self.ema_actor is not None else self.actor
+
     def explore_std(self, start_min: float) -> float:
         """Exploration noise std now: explore_noise, decaying linearly to explore_noise_final over the budget."""
         a = self.args
@@ -587,7 +604,7 @@ class Trainer:
         row: dict = {"minutes": round(self.minutes(), 3), "updates": self.updates, "episodes": self.episodes,
                      "env_steps": self.env_steps}
         for vis in ("visible", "invisible"):
-            summ = evaluate_teacher(self.actor, kind=args.scenario, num_humans=args.num_humans, visibility=vis,
+            summ = evaluate_teacher(self.shipped_actor, kind=args.scenario, num_humans=args.num_humans, visibility=vis,
                                     episodes=args.eval_episodes, seed=args.eval_seed,
                                     action_space=args.action_space)
             row[f"success_{vis}"] = summ["success_rate"]["mean"]
@@ -638,7 +655,7 @@ class Trainer:
         }
 
     def save_teacher(self, stem: Path, extra: dict | None = None) -> None:
-        tensors = {f"actor.{k}": v for k, v in self.actor.state_dict().items()}
+        tensors = {f"actor.{k}": v for k, v in self.shipped_actor.state_dict().items()}
         meta = self.teacher_metadata()
         meta.update(extra or {})
         save_checkpoint(stem, tensors, meta)
@@ -769,12 +786,12 @@ def ship(trainer: Trainer, args: Args) -> None:
     best = trainer.out / "teacher_best"
     if (best.with_name(best.name + ".json")).is_file():
         tensors, meta = load_checkpoint(best)
-        trainer.actor.load_state_dict(actor_from_tensors(tensors, trainer.config).state_dict())
+        trainer.shipped_actor.load_state_dict(actor_from_tensors(tensors, trainer.config).state_dict())
         selection = {"weights": "best periodic evaluation", "periodic_eval": meta.get("periodic_eval"),
                      "rule": "max mean success (visible, invisible) - 1e-3 * mean time to goal, "
                              f"{args.eval_episodes} episodes per visibility from seed {args.eval_seed}"}
     t0 = time.monotonic()
-    evaluation = final_evaluation(trainer.actor, args)
+    evaluation = final_evaluation(trainer.shipped_actor, args)
     trainer.save_teacher(Path(args.ship), extra={
         "selection": selection, "evaluation": evaluation,
         "evaluation_wall_clock_minutes": round((time.monotonic() - t0) / 60.0, 2)})
