@@ -140,6 +140,8 @@ class Args:
     """std at the end of the budget, linear from explore_noise (negative: constant explore_noise)"""
     grad_clip: float = 10.0
     """global gradient-norm clip of both optimisers"""
+    critic_layernorm: bool = False
+    """LayerNorm in the critic's Q heads (TeacherConfig.critic_layernorm)"""
     actor_ema: float = 0.0
     """decay of an exponential moving average of the actor's weights, updated after every online actor
     update; when > 0 the periodic evaluations, the selection and the shipped weights use the average
@@ -197,9 +199,10 @@ class Args:
                     actor_encoder=EncoderConfig(human_hidden=16, attention_hidden=16, feature_dim=16, embed_dim=32),
                     critic_encoder=EncoderConfig(human_hidden=16, attention_hidden=16, feature_dim=16, embed_dim=32),
                     actor_hidden=(32, 32), critic_hidden=(32, 32), time_embed_dim=8,
+                    critic_layernorm=self.critic_layernorm,
                 ).to_dict()
         if not self.teacher:
-            self.teacher = TeacherConfig().to_dict()
+            self.teacher = TeacherConfig(critic_layernorm=self.critic_layernorm).to_dict()
 
 
 def parse_args(argv: list[str]) -> Args:

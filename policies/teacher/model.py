@@ -27,6 +27,8 @@ class TeacherConfig:
     critic_hidden: tuple[int, ...] = (256, 256)
     time_embed_dim: int = 32
     schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
+    #: LayerNorm after every hidden layer of the Q heads (bounds how far Q extrapolates off the data)
+    critic_layernorm: bool = False
 
     def __post_init__(self) -> None:
         if self.time_embed_dim <= 0 or self.time_embed_dim % 2:
@@ -44,6 +46,7 @@ class TeacherConfig:
             "critic_hidden": list(self.critic_hidden),
             "time_embed_dim": self.time_embed_dim,
             "schedule": vars(self.schedule).copy(),
+            "critic_layernorm": self.critic_layernorm,
         }
 
     @classmethod
@@ -55,6 +58,7 @@ class TeacherConfig:
             critic_hidden=tuple(d["critic_hidden"]),
             time_embed_dim=int(d["time_embed_dim"]),
             schedule=ScheduleConfig(**d["schedule"]),
+            critic_layernorm=bool(d.get("critic_layernorm", False)),
         )
 
 
@@ -112,6 +116,15 @@ class Actor(nn.Module):
         return self.eps(self.encode(s), x, t)
 
 
+def q_head(sizes: list[int]) -> nn.Sequential:
+    """Linear -> LayerNorm -> SiLU per hidden layer, then a linear output."""
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 2):
+        layers += [nn.Linear(sizes[i], sizes[i + 1]), nn.LayerNorm(sizes[i + 1]), nn.SiLU()]
+    layers.append(nn.Linear(sizes[-2], sizes[-1]))
+    return nn.Sequential(*layers)
+
+
 class TwinCritic(nn.Module):
     """Two Q heads on one shared SARL encoder: forward(s, a) -> (q1, q2), each (B,)."""
 
@@ -119,8 +132,9 @@ class TwinCritic(nn.Module):
         super().__init__()
         self.encoder = StateEncoder(config.critic_encoder)
         width = config.critic_encoder.embed_dim + 2
-        self.q1 = mlp([width, *config.critic_hidden, 1], nn.SiLU)
-        self.q2 = mlp([width, *config.critic_hidden, 1], nn.SiLU)
+        head = q_head if config.critic_layernorm else (lambda sizes: mlp(sizes, nn.SiLU))
+        self.q1 = head([width, *config.critic_hidden, 1])
+        self.q2 = head([width, *config.critic_hidden, 1])
 
     def heads(self, z: torch.Tensor, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         za = torch.cat([z, a], dim=-1)
