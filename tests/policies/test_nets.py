@@ -38,3 +38,18 @@ def test_variable_crowd_size_and_empty_scene(rng):
         assert out.shape == (3, 128) and torch.isfinite(out).all()
     empty = random_state(2, 5, rng, masked=1.1)  # every slot padded
     assert torch.isfinite(enc(state_tensors(empty))).all()
+
+
+def test_teacher_config_round_trips_the_critic_layernorm_and_defaults_it_for_old_configs():
+    import torch
+
+    from policies.teacher.model import TeacherConfig, TwinCritic
+
+    cfg = TeacherConfig(critic_layernorm=True)
+    d = cfg.to_dict()
+    assert TeacherConfig.from_dict(d) == cfg
+    d.pop("critic_layernorm")  # configs written before the option existed
+    assert TeacherConfig.from_dict(d).critic_layernorm is False
+    critic = TwinCritic(cfg)
+    assert any(isinstance(m, torch.nn.LayerNorm) for m in critic.q1.modules())
+    assert not any(isinstance(m, torch.nn.LayerNorm) for m in TwinCritic(TeacherConfig()).q1.modules())

@@ -46,3 +46,29 @@ def test_smoke_run_writes_a_loadable_teacher_and_resumes(tmp_path):
 def test_parse_args_types_and_flags():
     args = _module().parse_args(["--num-envs", "7", "--q-coef", "1.5", "--no-resume", "--visibility", "visible"])
     assert args.num_envs == 7 and args.q_coef == 1.5 and args.resume is False and args.visibility == "visible"
+
+
+def test_weight_average_is_what_gets_evaluated_and_saved(tmp_path):
+    """With --actor-ema the saved teacher is the running average, not the live actor; the options of
+    the shipped recipe (LayerNorm critic, decaying exploration noise) run end to end."""
+    import torch
+
+    from policies.checkpoint import load_checkpoint, unpack
+
+    mod = _module()
+    out = tmp_path / "run"
+    mod.main(["--smoke", "--out-dir", str(out), "--max-minutes", "0.06", "--actor-ema", "0.9",
+              "--critic-layernorm", "--explore-noise", "0.2", "--explore-noise-final", "0"])
+    tensors, meta = load_checkpoint(out / "resume")
+    state = unpack(meta["tree"], tensors)
+    final, final_meta = load_checkpoint(out / "teacher_final")
+    assert final_meta["teacher_config"]["critic_layernorm"] is True
+    assert final_meta["normalisation"]["action_space"] == "disk"
+    ema = state["ema_actor"]
+    live = state["actor"]
+    assert any(not torch.equal(ema[k], live[k]) for k in ema)  # the average lags the live weights
+    for k, v in ema.items():
+        torch.testing.assert_close(final[f"actor.{k}"], v, rtol=0, atol=0)
+    with open(out / "metrics.csv") as f:
+        header = f.readline().strip().split(",")
+    assert "explore_std" in header
