@@ -7,14 +7,15 @@ Phases, each resumable after a kill (``--out-dir`` holds resume.safetensors/.jso
 2. ``bc``      diffusion behaviour cloning of the demonstrations (denoising loss).
 3. ``critic``  TD3 twin critic fitted on the demonstrations, next actions from the BC policy
                (10-step DDIM + clipped noise), fast target updates (tau 0.02).
-4. ``online``  online QSM in batched environments: DDPM-100 actions, n-step TD3 critic, actor
-               regressed onto eps - c * grad Qbar / RMS (the denoising/BC term kept), periodic
-               evaluation on fixed seeds, checkpoints, until ``--max-minutes`` of wall-clock.
+4. ``online``  online QSM in batched environments: DDPM-100 actions plus Gaussian exploration noise
+               (0.1, decaying to 0), n-step TD3 critic with LayerNorm Q heads, actor regressed onto
+               eps - c * grad Qbar / RMS (the denoising/BC term kept), an EMA of the actor's weights
+               evaluated on fixed seeds and shipped, checkpoints, until ``--max-minutes`` of wall-clock.
 
-Example (the shipped teacher)::
+The defaults are the shipped teacher's recipe; it was trained with (the flags spelled out)::
 
-    python scripts/train_teacher.py --max-minutes 55 --out-dir runs/teacher \
-        --ship policies/checkpoints/teacher_qsm
+    python scripts/train_teacher.py --max-minutes 55 --critic-layernorm --actor-ema 0.9995 \
+        --explore-noise 0.1 --explore-noise-final 0.0 --out-dir runs/teacher_ln --ship runs/teacher_ln/shipped
 
 A smoke run (seconds): ``python scripts/train_teacher.py --smoke --out-dir runs/teacher_smoke``.
 """
@@ -68,7 +69,7 @@ class Args:
     """if set, the stem (e.g. policies/checkpoints/teacher_qsm) to write the final teacher to"""
     resume: bool = True
     """continue from out_dir/resume.* when present"""
-    max_minutes: float = 56.0
+    max_minutes: float = 55.0
     """wall-clock budget of the whole run (all phases, all resumed segments), minutes"""
     smoke: bool = False
     """tiny sizes that finish in seconds (tests)"""
@@ -133,16 +134,16 @@ class Args:
     """clip of the TD3 target smoothing noise"""
     collect_nfe: int = 100
     """DDPM steps of the behaviour policy online"""
-    explore_noise: float = 0.0
+    explore_noise: float = 0.1
     """std of Gaussian noise added to the behaviour actions online (normalised units, then projected
     onto the action domain); the noisy action is what the world executes and the buffer stores"""
-    explore_noise_final: float = -1.0
+    explore_noise_final: float = 0.0
     """std at the end of the budget, linear from explore_noise (negative: constant explore_noise)"""
     grad_clip: float = 10.0
     """global gradient-norm clip of both optimisers"""
-    critic_layernorm: bool = False
+    critic_layernorm: bool = True
     """LayerNorm in the critic's Q heads (TeacherConfig.critic_layernorm)"""
-    actor_ema: float = 0.0
+    actor_ema: float = 0.9995
     """decay of an exponential moving average of the actor's weights, updated after every online actor
     update; when > 0 the periodic evaluations, the selection and the shipped weights use the average
     (collection keeps the live actor). 0: off"""
