@@ -26,7 +26,7 @@ def test_shipped_teacher_has_provenance_and_acts():
 
 
 @pytest.mark.heavy
-@pytest.mark.parametrize("visibility,minimum", [("visible", 0.9), ("invisible", 0.9)])
+@pytest.mark.parametrize("visibility,minimum", [("visible", 0.97), ("invisible", 0.97)])
 def test_shipped_teacher_succeeds_in_circle_crossing(visibility, minimum):
     from twin.crowd.kinematic import WorldConfig
     from twin.crowd.scenarios import ScenarioConfig
