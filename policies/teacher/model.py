@@ -1,6 +1,7 @@
 """The teacher's networks: the noise-prediction actor (score network) and the twin critic.
 
-Both act on normalised goal-frame actions ``x = v_goal / v_pref`` in the box ``[-1, 1]^2``.
+Both act on normalised goal-frame actions ``x = v_goal / v_pref`` in the action domain of
+``policies.action_space`` (the unit disk).
 The actor encodes a state once (:meth:`Actor.encode`) and reuses the embedding for every
 denoising step (:meth:`Actor.eps`); the time index follows ``policies.teacher.diffusion``.
 """

@@ -1,7 +1,8 @@
 """Replay buffer of n-step transitions and the per-environment n-step accumulator.
 
 States are stored compactly (``policies.nets.state_arrays``): robot (6), humans (H, 5), mask (H).
-Actions are normalised goal-frame velocities (v_goal / v_pref, box [-1, 1]^2). A transition holds
+Actions are normalised goal-frame velocities (v_goal / v_pref, in the action domain of
+policies.action_space). A transition holds
 the discounted n-step reward sum ``ret`` and ``discount`` = gamma^m for the m steps it spans, or 0
 when the episode terminated (collision or goal) inside them; a timeout keeps its bootstrap.
 """
