@@ -25,6 +25,7 @@ import json
 import statistics
 import time
 from dataclasses import replace
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -178,10 +179,16 @@ def roller_study(sim_seconds: float, repeats: int) -> list[dict]:
     return rows
 
 
+@cache
+def tracking_at(wheels: str, dt: float, nominal: bool = False) -> dict:
+    """`tracking` at physics step dt with the calibrated (or nominal) kinematics, once per configuration."""
+    return tracking(wheels, physics_dt_s=dt, **(NOMINAL if nominal else {}))
+
+
 def bench_row(wheels: str, pedestrians: int, dt: float, timing: dict) -> dict:
     row = {
-        "wheels": wheels, "pedestrians": pedestrians, "physics_dt_s": dt, **timing, **tracking(wheels, physics_dt_s=dt),
-        "tracking_error_uncalibrated": tracking(wheels, physics_dt_s=dt, **NOMINAL)["tracking_error"],
+        "wheels": wheels, "pedestrians": pedestrians, "physics_dt_s": dt, **timing, **tracking_at(wheels, dt),
+        "tracking_error_uncalibrated": tracking_at(wheels, dt, nominal=True)["tracking_error"],
         "effective_wheel_radius_m": calibrated_wheel_radius(wheels, DEFAULT_NUM_ROLLERS, dt),
         "effective_yaw_lever_m": calibrated_yaw_lever(wheels, DEFAULT_NUM_ROLLERS, dt),
     }
