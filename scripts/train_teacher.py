@@ -556,15 +556,15 @@ class Trainer:
         t_collect = t_update = 0.0
         start_min = self.minutes()
         while not self.out_of_time():
+            progress = self.budget_progress(start_min)
             if args.lr_final_frac != 1.0:
-                progress = (self.minutes() - start_min) / max(args.max_minutes - start_min, 1e-9)
-                self.set_lr(1.0 - (1.0 - args.lr_final_frac) * min(progress, 1.0))
+                self.set_lr(1.0 - (1.0 - args.lr_final_frac) * progress)
             t0 = time.monotonic()
             s = state_tensors(obs)
             noise = torch.randn((obs.batch_size, args.collect_nfe, 2), generator=self.torch_act)
             a_norm = sample_actions(self.actor, self.schedule, s, noise, nfe=args.collect_nfe, sampler="ddpm",
                                     space=args.action_space).numpy()
-            sigma = self.explore_std(start_min)
+            sigma = self.explore_std(progress)
             if sigma > 0.0:
                 jitter = torch.randn((obs.batch_size, 2), generator=self.torch_act).numpy() * sigma
                 a_norm = project(a_norm + jitter.astype(np.float32), args.action_space)
@@ -583,7 +583,7 @@ class Trainer:
             t_collect += t1 - t0
             t_update += t2 - t1
             self.log_loss(collect_ms=1000 * (t1 - t0), update_ms=1000 * (t2 - t1) / max(args.updates_per_step, 1),
-                          explore_std=self.explore_std(start_min))
+                          explore_std=sigma)
             self._tick(pbar)
             if self.minutes() - self.last_eval_min >= args.eval_every_minutes:
                 self.periodic_eval()
@@ -593,12 +593,16 @@ class Trainer:
         """The actor that is evaluated, selected and shipped: the weight average when actor_ema > 0."""
         return self.ema_actor if self.ema_actor is not None else self.actor
 
-    def explore_std(self, start_min: float) -> float:
-        """Exploration noise std now: explore_noise, decaying linearly to explore_noise_final over the budget."""
+    def budget_progress(self, start_min: float) -> float:
+        """Fraction in [0, 1] of the budget left at `start_min` (this invocation's online start) used so far."""
+        done = (self.minutes() - start_min) / max(self.args.max_minutes - start_min, 1e-9)
+        return min(max(done, 0.0), 1.0)
+
+    def explore_std(self, progress: float) -> float:
+        """Exploration noise std at budget `progress`: explore_noise, linear to explore_noise_final."""
         a = self.args
         if a.explore_noise_final < 0.0:
             return a.explore_noise
-        progress = min(max((self.minutes() - start_min) / max(a.max_minutes - start_min, 1e-9), 0.0), 1.0)
         return a.explore_noise + (a.explore_noise_final - a.explore_noise) * progress
 
     # evaluation and checkpoints -----------------------------------------------------------------
