@@ -18,8 +18,10 @@ import numpy as np
 import torch
 
 from policies.action_space import DEFAULT_ACTION_SPACE, check_action_space, to_velocity
+from policies.batch_invariance import ROW_BLOCK, padded_rows
 from policies.checkpoint import CheckpointError, load_checkpoint
 from policies.nets import StateTensors, state_tensors
+from policies.noise import draw_noise
 from policies.teacher.diffusion import Schedule, ddim_sample, ddpm_sample
 from policies.teacher.model import Actor, TeacherConfig
 from twin.contracts import NavState
@@ -48,22 +50,11 @@ def sample_actions(
     raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
 
 
-def draw_noise(shape: tuple[int, ...], generator: Any) -> torch.Tensor:
-    """Standard normal noise of `shape` from a torch.Generator, a numpy Generator or an int seed.
-
-    With generator None the draw comes from a fresh OS-seeded numpy generator (not reproducible).
-    """
-    if isinstance(generator, torch.Generator):
-        return torch.randn(shape, generator=generator)
-    if generator is None or isinstance(generator, (int, np.integer)):
-        generator = np.random.default_rng(generator)
-    if isinstance(generator, np.random.Generator):
-        return torch.from_numpy(generator.standard_normal(shape).astype(np.float32))
-    raise TypeError(f"generator must be a torch.Generator, np.random.Generator or int, got {type(generator).__name__}")
-
-
 class TeacherPolicy:
     """QSM diffusion policy: ``act(state, generator=..., noise=...)`` -> world-frame m/s (B, 2).
+
+    ``generator`` is anything :func:`policies.noise.draw_noise` takes; with per-row noise
+    (``twin.noise.EpisodeNoise``) each row's action depends only on its own state and key.
 
     ``noise`` (B, nfe, 2) (see ``policies.teacher.diffusion``) gives exact, reproducible actions;
     for DDIM a (B, 2) start sample is accepted as well.
@@ -73,7 +64,7 @@ class TeacherPolicy:
 
     def __init__(
         self, actor: Actor, *, nfe: int = 100, sampler: str = "ddpm", device: str = "cpu",
-        metadata: dict | None = None, action_space: str = DEFAULT_ACTION_SPACE,
+        metadata: dict | None = None, action_space: str = DEFAULT_ACTION_SPACE, batch_invariant: bool = True,
     ) -> None:
         self.action_space = check_action_space(action_space)
         if sampler not in SAMPLERS:
@@ -87,16 +78,25 @@ class TeacherPolicy:
         self.sampler = sampler
         self.device = device
         self.metadata = metadata or {}
+        self.batch_invariant = bool(batch_invariant)
 
     def noise_shape(self, batch: int) -> tuple[int, int, int]:
         return (batch, self.nfe, 2)
 
     def act_normalised(self, state: NavState, noise: torch.Tensor) -> np.ndarray:
-        """Goal-frame actions divided by v_pref (B, 2) float32, in the action domain, for explicit noise."""
+        """Goal-frame actions divided by v_pref (B, 2) float32, in the action domain, for explicit noise.
+
+        With ``batch_invariant`` the batch is padded to a multiple of 16 rows
+        (``policies.batch_invariance``), so each row's action is bit-identical whatever batch it is in.
+        """
+        b = state.batch_size
+        if self.batch_invariant and b % ROW_BLOCK:
+            rows = padded_rows(b)
+            state, noise = state.select(rows), noise[torch.from_numpy(rows)]
         s = state_tensors(state, self.device)
         x = sample_actions(self.actor, self.schedule, s, noise.to(self.device), nfe=self.nfe, sampler=self.sampler,
                            space=self.action_space)
-        return x.cpu().numpy()
+        return x[:b].cpu().numpy()
 
     def act(
         self, state: NavState, *, generator: Any = None, noise: np.ndarray | torch.Tensor | None = None
