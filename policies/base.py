@@ -1,4 +1,4 @@
-"""The Policy protocol and the registry that builds policies by name.
+"""The registry that builds policies by name (the Policy protocol itself is ``twin.contracts.Policy``).
 
 A policy maps a batched ``NavState`` to world-frame velocity commands (B, 2) in m/s. Stochastic
 policies take their randomness from an explicit generator or from caller-supplied noise, so a
@@ -9,31 +9,11 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
-import numpy as np
+from twin.contracts import Policy
 
-from twin.contracts import NavState
-
-
-@runtime_checkable
-class Policy(Protocol):
-    """What every policy offers the evaluation loop and the twin."""
-
-    #: Registry name, e.g. "orca" or "teacher_qsm".
-    name: str
-    #: Network function evaluations per action (0 for analytic policies).
-    nfe: int
-
-    def act(
-        self,
-        state: NavState,
-        *,
-        generator: np.random.Generator | Any | None = None,
-        noise: np.ndarray | None = None,
-    ) -> np.ndarray:
-        """World-frame velocities (B, 2), m/s, for the B scenes of `state`."""
-        ...
+__all__ = ["Policy", "available_policies", "make_policy", "register"]
 
 
 # name -> "module:factory". Factories take keyword options and return a Policy. Entries are

@@ -18,16 +18,58 @@ import numpy as np
 import torch
 from torch import nn
 
-from twin.contracts import JOINT_FEATURES, ROBOT_FEATURES, NavState
+from twin.contracts import NavState
 
-#: Per-feature divisors of the joint state (CrowdNav layout, see ``NavState.joint_features``):
+#: Width of the per-human joint feature vector of :func:`joint_features` (CrowdNav/SARL layout).
+JOINT_FEATURES = 13
+#: Width of the robot-only feature vector of :func:`robot_features`.
+ROBOT_FEATURES = 6
+
+
+def robot_features(state: NavState) -> np.ndarray:
+    """(B, 6) float32: [goal_dist, v_pref, robot_vel_x, robot_vel_y, robot_radius, theta=0]."""
+    return np.concatenate(
+        [
+            state.goal_dist[:, None], state.v_pref[:, None], state.robot_vel,
+            state.robot_radius[:, None], np.zeros_like(state.goal_dist)[:, None],
+        ],
+        axis=1,
+    ).astype(np.float32)
+
+
+def joint_features(state: NavState) -> np.ndarray:
+    """(B, H, 13) float32, CrowdNav's rotated joint state per human.
+
+    [goal_dist, v_pref, theta, robot_radius, robot_vx, robot_vy, px, py, vx, vy, human_radius,
+    distance robot-human, radius sum]; padded slots are zero.
+    """
+    b, h = state.batch_size, state.max_humans
+    rob = np.broadcast_to(
+        np.stack(
+            [state.goal_dist, state.v_pref, np.zeros_like(state.goal_dist), state.robot_radius,
+             state.robot_vel[:, 0], state.robot_vel[:, 1]],
+            axis=1,
+        )[:, None, :],
+        (b, h, 6),
+    )
+    da = np.linalg.norm(state.human_pos, axis=-1)
+    hum = np.concatenate(
+        [state.human_pos, state.human_vel, state.human_radius[..., None], da[..., None],
+         (state.human_radius + state.robot_radius[:, None])[..., None]],
+        axis=-1,
+    )
+    out = np.concatenate([rob, hum], axis=-1).astype(np.float32)
+    out[~state.human_mask] = 0.0
+    return out
+
+#: Per-feature divisors of the joint state (CrowdNav layout, see :func:`joint_features`):
 #: lengths by 4 m (the circle radius), speeds by 1 m/s, radii by 0.3 m.
 FEATURE_SCALE: tuple[float, ...] = (
     4.0, 1.0, 1.0, 0.3, 1.0, 1.0,  # goal_dist, v_pref, theta, robot_radius, robot_vx, robot_vy
     4.0, 4.0, 1.0, 1.0, 0.3, 4.0, 0.6,  # px, py, vx, vy, human_radius, distance, radius sum
 )
 
-#: Divisors of ``NavState.robot_features``: goal_dist, v_pref, robot_vx, robot_vy, robot_radius, theta.
+#: Divisors of :func:`robot_features`: goal_dist, v_pref, robot_vx, robot_vy, robot_radius, theta.
 ROBOT_SCALE: tuple[float, ...] = (4.0, 1.0, 1.0, 1.0, 0.3, 1.0)
 
 
@@ -55,7 +97,7 @@ def state_arrays(state: NavState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     humans = np.concatenate([state.human_pos, state.human_vel, state.human_radius[..., None]], axis=-1)
     humans = humans.astype(np.float32)
     humans[~state.human_mask] = 0.0
-    return state.robot_features(), humans, state.human_mask.astype(bool)
+    return robot_features(state), humans, state.human_mask.astype(bool)
 
 
 def state_tensors(state: NavState, device: torch.device | str = "cpu") -> StateTensors:
@@ -69,7 +111,7 @@ def state_tensors(state: NavState, device: torch.device | str = "cpu") -> StateT
 
 
 def joint_state(s: StateTensors) -> torch.Tensor:
-    """(B, H, 13) CrowdNav joint state, identical to ``NavState.joint_features`` (padded slots zero)."""
+    """(B, H, 13) CrowdNav joint state, identical to :func:`joint_features` (padded slots zero)."""
     b, h = s.humans.shape[0], s.humans.shape[1]
     rob = s.robot
     rob_j = torch.stack([rob[:, 0], rob[:, 1], rob[:, 5], rob[:, 4], rob[:, 2], rob[:, 3]], dim=1)

@@ -1,4 +1,4 @@
-"""The data passed between stages: NavState (the only thing a policy sees), Command.
+"""The data passed between stages: LaserScan, Detections, Tracks, NavState (the only thing a policy sees), Command.
 
 Every array is batched: B is the number of scenes, H the padded number of humans. Arrays are
 float32 unless noted; units are SI (m, m/s, rad).
@@ -32,14 +32,9 @@ fills NavState from ground truth; the MuJoCo twin fills it from odometry and LiD
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
-
-#: Width of the per-human joint feature vector of ``NavState.joint_features`` (CrowdNav/SARL layout).
-JOINT_FEATURES = 13
-#: Width of the robot-only feature vector of ``NavState.robot_features``.
-ROBOT_FEATURES = 6
-
 
 @dataclass(frozen=True, kw_only=True)
 class NavState:
@@ -78,41 +73,6 @@ class NavState:
     def max_humans(self) -> int:
         return int(self.human_pos.shape[1])
 
-    def robot_features(self) -> np.ndarray:
-        """(B, 6) float32: [goal_dist, v_pref, robot_vel_x, robot_vel_y, robot_radius, theta=0]."""
-        return np.concatenate(
-            [
-                self.goal_dist[:, None], self.v_pref[:, None], self.robot_vel,
-                self.robot_radius[:, None], np.zeros_like(self.goal_dist)[:, None],
-            ],
-            axis=1,
-        ).astype(np.float32)
-
-    def joint_features(self) -> np.ndarray:
-        """(B, H, 13) float32, CrowdNav's rotated joint state per human.
-
-        [goal_dist, v_pref, theta, robot_radius, robot_vx, robot_vy, px, py, vx, vy, human_radius,
-        distance robot-human, radius sum]; padded slots are zero.
-        """
-        b, h = self.batch_size, self.max_humans
-        rob = np.broadcast_to(
-            np.stack(
-                [self.goal_dist, self.v_pref, np.zeros_like(self.goal_dist), self.robot_radius,
-                 self.robot_vel[:, 0], self.robot_vel[:, 1]],
-                axis=1,
-            )[:, None, :],
-            (b, h, 6),
-        )
-        da = np.linalg.norm(self.human_pos, axis=-1)
-        hum = np.concatenate(
-            [self.human_pos, self.human_vel, self.human_radius[..., None], da[..., None],
-             (self.human_radius + self.robot_radius[:, None])[..., None]],
-            axis=-1,
-        )
-        out = np.concatenate([rob, hum], axis=-1).astype(np.float32)
-        out[~self.human_mask] = 0.0
-        return out
-
     def select(self, index: np.ndarray) -> NavState:
         """The sub-batch at `index` (a boolean mask or integer indices), as copies."""
         return NavState(**{name: np.array(getattr(self, name)[index]) for name in _FIELDS})
@@ -131,3 +91,89 @@ class Command:
     vx: float
     vy: float
     wz: float = 0.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class LaserScan:
+    """One 2D LiDAR scan, fields as ROS ``sensor_msgs/LaserScan`` (SI units, sensor frame = robot frame).
+
+    Beam ``i`` points at ``angle_min + i * angle_increment`` (rad, counter-clockwise from the robot's
+    x axis) and was taken at ``stamp + i * time_increment`` (s). ``ranges`` (float32, m): a value
+    outside ``[range_min, range_max)`` is not a measurement (no return: ``range_max`` or ``inf``
+    per the sensor's setting; a dropped beam: ``nan``).
+    """
+
+    stamp: float
+    angle_min: float
+    angle_increment: float
+    time_increment: float
+    scan_time: float
+    range_min: float
+    range_max: float
+    ranges: np.ndarray
+
+    @property
+    def angle_max(self) -> float:
+        return self.angle_min + (len(self.ranges) - 1) * self.angle_increment
+
+    def angles(self) -> np.ndarray:
+        """(n,) float64 beam angles (rad)."""
+        return self.angle_min + self.angle_increment * np.arange(len(self.ranges))
+
+    def valid(self) -> np.ndarray:
+        """(n,) bool: beams holding a measurement."""
+        r = self.ranges
+        with np.errstate(invalid="ignore"):
+            return (r >= self.range_min) & (r < self.range_max)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Detections:
+    """Person candidates of one scan, robot frame (x forward, y left), K of them."""
+
+    stamp: float
+    pos_robot: np.ndarray  # (K, 2) float64 m, estimated person centre
+    radius: np.ndarray  # (K,) m, fitted radius
+    width: np.ndarray  # (K,) m, extent of the segment's end points
+    num_points: np.ndarray  # (K,) int, beams in the segment
+
+    def __len__(self) -> int:
+        return int(self.pos_robot.shape[0])
+
+
+@dataclass(frozen=True, kw_only=True)
+class Tracks:
+    """Tracked people at ``stamp``, world frame, T of them (tentative and confirmed)."""
+
+    stamp: float
+    ids: np.ndarray  # (T,) int64, unique over a tracker's life
+    pos_world: np.ndarray  # (T, 2) m
+    vel_world: np.ndarray  # (T, 2) m/s
+    cov: np.ndarray  # (T, 4, 4) state covariance of (x, y, vx, vy)
+    confirmed: np.ndarray  # (T,) bool
+    age_s: np.ndarray  # (T,) time since birth
+    coast_s: np.ndarray  # (T,) time since the last matched detection (0 when matched now)
+
+    def __len__(self) -> int:
+        return int(self.ids.shape[0])
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """What every policy offers the evaluation, the twin's loop and the sweeps.
+
+    A policy maps a batched ``NavState`` to world-frame velocity commands (B, 2) in m/s.
+    Stochastic policies take their randomness from `generator` (a ``np.random.Generator``, a
+    ``torch.Generator``, an int seed, or per-row streams keyed by (seed, episode, step) such as
+    ``twin.noise.EpisodeNoise``) or from caller-supplied `noise`, so a test that passes fixed noise
+    gets an exact answer.
+    """
+
+    #: Registry name, e.g. "orca" or "teacher_qsm".
+    name: str
+    #: Network function evaluations per action (0 for analytic policies).
+    nfe: int
+
+    def act(self, state: NavState, *, generator: Any = None, noise: np.ndarray | None = None) -> np.ndarray:
+        """World-frame velocities (B, 2), m/s, for the B scenes of `state`."""
+        ...

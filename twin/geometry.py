@@ -1,4 +1,4 @@
-"""SE(2) helpers: angle wrapping and rotations between the world and goal-aligned frames."""
+"""SE(2) helpers: angle wrapping and rotations between the world, goal-aligned and robot frames."""
 
 from __future__ import annotations
 
@@ -30,3 +30,13 @@ def goal_from_world(vec_world: np.ndarray, goal_heading_world_rad: np.ndarray) -
 def world_from_goal(vec_goal: np.ndarray, goal_heading_world_rad: np.ndarray) -> np.ndarray:
     """Express goal-aligned vectors in the world frame."""
     return rotate(vec_goal, goal_heading_world_rad)
+
+
+def robot_from_world(vec_world: np.ndarray, yaw_world_rad: np.ndarray | float) -> np.ndarray:
+    """Express world-frame vectors in a body frame whose x axis has heading `yaw_world_rad` (robot frame)."""
+    return rotate(vec_world, -np.asarray(yaw_world_rad))
+
+
+def world_from_robot(vec_robot: np.ndarray, yaw_world_rad: np.ndarray | float) -> np.ndarray:
+    """Express body-frame vectors (x forward, y left) in the world frame."""
+    return rotate(vec_robot, np.asarray(yaw_world_rad))

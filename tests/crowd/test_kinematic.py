@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from policies.baselines import OrcaPolicy, StraightPolicy
+from policies.nets import joint_features
 from twin.crowd.kinematic import KinematicWorld, WorldConfig
 from twin.crowd.scenarios import ScenarioConfig
 
@@ -141,7 +142,7 @@ def test_navstate_is_goal_aligned():
     obs = w.observe()
     assert obs.goal_dist[0] == pytest.approx(2.0)
     np.testing.assert_allclose(obs.human_pos[0, 0], [0.0, 1.0], atol=1e-6)
-    assert obs.joint_features().shape == (1, 3, 13)
+    assert joint_features(obs).shape == (1, 3, 13)
 
 
 def test_orca_robot_reproduces_crowdnav_visible_and_invisible():

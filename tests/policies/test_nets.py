@@ -6,12 +6,12 @@ import numpy as np
 import torch
 from conftest import random_state
 
-from policies.nets import EncoderConfig, StateEncoder, joint_state, state_tensors
+from policies.nets import EncoderConfig, StateEncoder, joint_features, joint_state, state_tensors
 
 
 def test_joint_state_matches_navstate_layout(rng):
     state = random_state(7, 4, rng)
-    np.testing.assert_allclose(joint_state(state_tensors(state)).numpy(), state.joint_features(), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(joint_state(state_tensors(state)).numpy(), joint_features(state), rtol=1e-6, atol=1e-6)
 
 
 def test_padded_slots_and_order_do_not_matter(rng):

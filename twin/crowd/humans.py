@@ -6,7 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from twin import constants as C
 from twin.crowd.orca import compute_velocities
+from twin.validation import require_int, require_non_negative, require_positive
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -17,19 +19,17 @@ class HumanModel:
     max_neighbors: int = 10
     time_horizon_s: float = 5.0
     #: ORCA's time step (collision branch only); CrowdNav passes the env step.
-    time_step_s: float = 0.25
+    time_step_s: float = C.CROWD_STEP_S
     #: CrowdNav adds 0.01 m to every radius inside ORCA (and a safety space, 0 by default).
     radius_padding_m: float = 0.01
-    max_speed_mps: float = 1.0
+    max_speed_mps: float = C.HUMAN_V_PREF_MPS
     #: Within this distance of its goal a human's preferred velocity is the raw offset.
     slowdown_dist_m: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("neighbor_dist_m", "time_horizon_s", "time_step_s", "max_speed_mps", "slowdown_dist_m"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"HumanModel.{name} must be positive, got {getattr(self, name)}")
-        if self.max_neighbors < 0 or self.radius_padding_m < 0:
-            raise ValueError("HumanModel.max_neighbors and radius_padding_m must be non-negative")
+        require_positive(self, "neighbor_dist_m", "time_horizon_s", "time_step_s", "max_speed_mps", "slowdown_dist_m")
+        require_int(self, "max_neighbors", minimum=0)
+        require_non_negative(self, "radius_padding_m")
 
     def orca_kwargs(self) -> dict:
         return dict(time_step=self.time_step_s, neighbor_dist=self.neighbor_dist_m,

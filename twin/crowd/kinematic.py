@@ -31,6 +31,7 @@ from typing import Literal
 import numpy as np
 from numba import njit
 
+from twin import constants as C
 from twin.contracts import NavState
 from twin.crowd.humans import HumanModel
 from twin.crowd.orca import orca_scene, scratch
@@ -43,9 +44,14 @@ from twin.crowd.scenarios import (
     stream_key,
     uniform,
 )
+from twin.episode import COLLISION, SUCCESS, TIMEOUT, EpisodeRecord, EpisodeRules
+from twin.navstate import build_navstate
+from twin.validation import require_choice, require_in_range, require_int, require_positive
 
-# Outcome codes of the step kernel.
-_TIMEOUT, _COLLISION, _SUCCESS = 1, 2, 3  # 0: the episode goes on
+__all__ = ["EpisodeRecord", "KinematicWorld", "WorldConfig", "WorldState"]
+
+# Outcome codes of the step kernel (twin.episode's; 0: the episode goes on).
+_TIMEOUT, _COLLISION, _SUCCESS = TIMEOUT, COLLISION, SUCCESS
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -57,69 +63,49 @@ class WorldConfig:
     visibility: Literal["visible", "invisible", "mixed"] = "visible"
     num_envs: int = 1
     autoreset: bool = True
-    time_step_s: float = 0.25
-    time_limit_s: float = 25.0
+    time_step_s: float = C.CROWD_STEP_S
+    time_limit_s: float = C.TIME_LIMIT_S
     #: CrowdNav times out at global_time >= time_limit - 1 (24 s); set 0 for a plain 25 s limit.
-    timeout_margin_s: float = 1.0
-    v_pref_mps: float = 1.0
-    discomfort_dist_m: float = 0.2
-    collision_reward: float = -0.25
-    success_reward: float = 1.0
+    timeout_margin_s: float = C.TIMEOUT_MARGIN_S
+    v_pref_mps: float = C.ROBOT_V_PREF_MPS
+    discomfort_dist_m: float = C.DISCOMFORT_DIST_M
+    collision_reward: float = C.COLLISION_REWARD
+    success_reward: float = C.SUCCESS_REWARD
     #: Discomfort reward is (d - discomfort_dist) * factor, i.e. -0.1 + d/2 with the defaults (eq. 1).
-    discomfort_factor: float = 0.5
-    gamma: float = 0.9
+    discomfort_factor: float = C.DISCOMFORT_FACTOR
+    gamma: float = C.GAMMA
     humans: HumanModel = field(default_factory=HumanModel)
     #: Padded number of human slots in NavState (default: the scenario's number of humans).
     max_humans: int | None = None
 
     def __post_init__(self) -> None:
-        if self.visibility not in ("visible", "invisible", "mixed"):
-            raise ValueError(f"WorldConfig.visibility must be visible/invisible/mixed, got {self.visibility!r}")
-        if int(self.num_envs) != self.num_envs or self.num_envs < 1:
-            raise ValueError(f"WorldConfig.num_envs must be a positive integer, got {self.num_envs}")
-        for name in ("time_step_s", "time_limit_s", "v_pref_mps"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"WorldConfig.{name} must be positive, got {getattr(self, name)}")
-        if not 0 < self.gamma <= 1:
-            raise ValueError(f"WorldConfig.gamma must be in (0, 1], got {self.gamma}")
+        require_choice(self, "visibility", ("visible", "invisible", "mixed"))
+        require_int(self, "num_envs", minimum=1)
+        require_positive(self, "time_step_s", "time_limit_s", "v_pref_mps")
+        require_in_range(self, "gamma", 0.0, 1.0, low_open=True)
+        self.rules  # validates the remaining episode-rule fields
         if self.max_humans is not None and self.max_humans < self.scenario.num_humans:
             raise ValueError(
                 f"WorldConfig.max_humans={self.max_humans} is below scenario.num_humans={self.scenario.num_humans}"
             )
 
     @property
+    def rules(self) -> EpisodeRules:
+        """The episode rules (outcome order, reward, discount) this world scores by."""
+        return EpisodeRules(
+            time_step_s=self.time_step_s, time_limit_s=self.time_limit_s, timeout_margin_s=self.timeout_margin_s,
+            v_pref_mps=self.v_pref_mps, discomfort_dist_m=self.discomfort_dist_m,
+            collision_reward=self.collision_reward, success_reward=self.success_reward,
+            discomfort_factor=self.discomfort_factor, gamma=self.gamma,
+        )
+
+    @property
     def step_discount(self) -> float:
         """Per-step discount gamma^(dt * v_pref), CrowdNav's convention."""
-        return self.gamma ** (self.time_step_s * self.v_pref_mps)
+        return self.rules.step_discount
 
     def to_dict(self) -> dict:
         return asdict(self)
-
-
-@dataclass(frozen=True, kw_only=True)
-class EpisodeRecord:
-    """Metrics of one finished episode."""
-
-    episode_id: int
-    seed: int
-    scenario: str
-    num_humans: int
-    robot_visible: bool
-    success: bool
-    collision: bool
-    timeout: bool
-    steps: int
-    #: Time at the end of the episode, s.
-    duration_s: float
-    #: Time to reach the goal, s (NaN unless success).
-    time_to_goal_s: float
-    #: sum_t gamma^(t dt v_pref) r_t, CrowdNav's reported return.
-    discounted_return: float
-    #: Share of steps whose closest robot-human distance was below discomfort_dist (no collision).
-    discomfort_frequency: float
-    #: Smallest robot-human surface distance over the episode, m (negative at a collision).
-    min_distance_m: float
-    path_length_m: float
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -217,7 +203,7 @@ class KinematicWorld:
             self.robot_pos, self.robot_vel, self.robot_goal, self.human_pos, self.human_vel, self.human_goal,
             self.human_radius, float(self.robot_radius), self.robot_visible, active, self.time_s, self.steps, act,
             self._ret, self._disc_steps, self._min_dist, self._path,
-            cfg.time_step_s, cfg.time_limit_s - cfg.timeout_margin_s - 1e-9, cfg.discomfort_dist_m,
+            cfg.time_step_s, cfg.rules.timeout_at_s, cfg.discomfort_dist_m,
             cfg.collision_reward, cfg.success_reward, cfg.discomfort_factor, cfg.step_discount,
             hm.time_step_s, hm.neighbor_dist_m, hm.max_neighbors, hm.time_horizon_s, hm.radius_padding_m,
             hm.max_speed_mps, hm.slowdown_dist_m, reward, outcome, discomfort,
@@ -268,34 +254,10 @@ class KinematicWorld:
         return self._observe(slice(None))
 
     def _observe(self, rows) -> NavState:
-        robot_pos, robot_goal, robot_vel = self.robot_pos[rows], self.robot_goal[rows], self.robot_vel[rows]
-        human_pos_w, human_vel_w = self.human_pos[rows], self.human_vel[rows]
-        b, n, h = robot_pos.shape[0], self._n, self._h
-        to_goal = robot_goal - robot_pos
-        heading = np.arctan2(to_goal[:, 1], to_goal[:, 0])
-        c, s = np.cos(heading), np.sin(heading)
-
-        def rot(v):  # world -> goal frame, v (..., 2) with leading axis B
-            shape = (b,) + (1,) * (v.ndim - 2)
-            cc, ss = c.reshape(shape), s.reshape(shape)
-            return np.stack([cc * v[..., 0] + ss * v[..., 1], -ss * v[..., 0] + cc * v[..., 1]], axis=-1)
-
-        human_pos = np.zeros((b, h, 2), np.float32)
-        human_vel = np.zeros((b, h, 2), np.float32)
-        human_radius = np.zeros((b, h), np.float32)
-        mask = np.zeros((b, h), bool)
-        if n:
-            human_pos[:, :n] = rot(human_pos_w - robot_pos[:, None, :])
-            human_vel[:, :n] = rot(human_vel_w)
-            human_radius[:, :n] = self.human_radius[rows]
-            mask[:, :n] = True
-        return NavState(
-            goal_dist=np.linalg.norm(to_goal, axis=1).astype(np.float32),
-            v_pref=np.full(b, self.config.v_pref_mps, np.float32),
-            robot_radius=np.full(b, self.robot_radius, np.float32),
-            robot_vel=rot(robot_vel).astype(np.float32),
-            goal_heading=heading,
-            human_pos=human_pos, human_vel=human_vel, human_radius=human_radius, human_mask=mask,
+        return build_navstate(
+            self.robot_pos[rows], self.robot_vel[rows], self.robot_goal[rows], self.human_pos[rows],
+            self.human_vel[rows], self.human_radius[rows], v_pref=self.config.v_pref_mps,
+            robot_radius=self.robot_radius, max_humans=self._h,
         )
 
     def ground_truth(self) -> WorldState:

@@ -25,6 +25,9 @@ from typing import Literal
 import numpy as np
 from numba import njit
 
+from twin import constants as C
+from twin.validation import require_choice, require_int, require_non_negative, require_positive
+
 
 @dataclass(frozen=True, kw_only=True)
 class ScenarioConfig:
@@ -36,10 +39,10 @@ class ScenarioConfig:
     circle_radius_m: float = 4.0
     #: Square crossing side (the paper: 20 m; CrowdNav's default config: 10 m).
     square_width_m: float = 20.0
-    human_radius_m: float = 0.3
-    robot_radius_m: float = 0.3
+    human_radius_m: float = C.HUMAN_RADIUS_M
+    robot_radius_m: float = C.ROBOT_RADIUS_M
     #: Extra clearance between spawned agents (CrowdNav's discomfort_dist).
-    spawn_clearance_m: float = 0.2
+    spawn_clearance_m: float = C.DISCOMFORT_DIST_M
     #: Start-position jitter amplitude of circle crossing, m (U(-j/2, j/2) per coordinate).
     circle_jitter_m: float = 1.0
     #: Draws per human before the placement counts as jammed.
@@ -48,18 +51,12 @@ class ScenarioConfig:
     max_restarts: int = 20
 
     def __post_init__(self) -> None:
-        if self.kind not in ("circle", "square"):
-            raise ValueError(f"ScenarioConfig.kind must be 'circle' or 'square', got {self.kind!r}")
-        if int(self.num_humans) != self.num_humans or self.num_humans < 0:
-            raise ValueError(f"ScenarioConfig.num_humans must be a non-negative integer, got {self.num_humans}")
-        for name in ("circle_radius_m", "square_width_m", "human_radius_m", "robot_radius_m"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"ScenarioConfig.{name} must be positive, got {getattr(self, name)}")
-        if self.spawn_clearance_m < 0 or self.circle_jitter_m < 0:
-            raise ValueError("ScenarioConfig.spawn_clearance_m and circle_jitter_m must be non-negative")
-        if self.max_tries < 1 or self.max_restarts < 0:
-            raise ValueError(f"ScenarioConfig.max_tries must be >= 1 and max_restarts >= 0, "
-                             f"got {self.max_tries} and {self.max_restarts}")
+        require_choice(self, "kind", ("circle", "square"))
+        require_int(self, "num_humans", minimum=0)
+        require_positive(self, "circle_radius_m", "square_width_m", "human_radius_m", "robot_radius_m")
+        require_non_negative(self, "spawn_clearance_m", "circle_jitter_m")
+        require_int(self, "max_tries", minimum=1)
+        require_int(self, "max_restarts", minimum=0)
 
 
 @dataclass(frozen=True, kw_only=True)

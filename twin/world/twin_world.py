@@ -13,14 +13,13 @@ the encoders draw), so adding noise elsewhere does not change the others.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import mujoco
 import numpy as np
 
+from twin.constants import CROWD_STEP_S
 from twin.contracts import Command
 from twin.crowd.humans import HumanModel
 from twin.crowd.scenarios import Scenario
@@ -28,41 +27,15 @@ from twin.rover.controller import GAINS_FILE, WheelController, WheelControllerCo
 from twin.rover.encoders import EncoderConfig, draw_noise, read_counts
 from twin.rover.kinematics import WHEEL_NAMES, wheel_matrix
 from twin.rover.odometry import WheelOdometry
+from twin.world.calibration_store import (  # noqa: F401  (CALIBRATION_FILE, calibration_key: old import path)
+    CALIBRATION_FILE,
+    calibrated_wheel_radius,
+    calibrated_yaw_lever,
+    calibration_key,
+)
 from twin.world.pedestrians import CrowdDriver, pedestrian_name
-from twin.world.rover_model import ASSET_DIR, DEFAULT_PHYSICS_DT_S
 from twin.world.scene import ROVER_PREFIX, SceneConfig, compile_scene
 from twin.world.stepper import run_physics
-
-CALIBRATION_FILE = ASSET_DIR / "calibration.json"
-
-
-def calibration_key(wheels: str, num_rollers: int, physics_dt_s: float | None = None) -> str:
-    """Key of a calibration entry: wheel model, roller count and physics step (soft contacts sink
-    differently at another step), e.g. ``rollers_10@2.5ms`` or ``fast@5ms``."""
-    dt = DEFAULT_PHYSICS_DT_S[wheels] if physics_dt_s is None else physics_dt_s
-    model = "fast" if wheels == "fast" else f"rollers_{num_rollers}"
-    return f"{model}@{1000.0 * dt:g}ms"
-
-
-def calibrated_wheel_radius(
-    wheels: str, num_rollers: int, physics_dt_s: float | None = None, path: Path = CALIBRATION_FILE
-) -> float | None:
-    """Effective wheel radius (m) measured by scripts/bench_twin.py --calibrate, or None."""
-    return _calibrated("effective_wheel_radius_m", calibration_key(wheels, num_rollers, physics_dt_s), path)
-
-
-def calibrated_yaw_lever(
-    wheels: str, num_rollers: int, physics_dt_s: float | None = None, path: Path = CALIBRATION_FILE
-) -> float | None:
-    """Effective lx + ly (m) measured by scripts/bench_twin.py --calibrate, or None."""
-    return _calibrated("effective_yaw_lever_m", calibration_key(wheels, num_rollers, physics_dt_s), path)
-
-
-def _calibrated(field_name: str, key: str, path: Path) -> float | None:
-    if not Path(path).exists():
-        return None
-    value = json.loads(Path(path).read_text()).get(field_name, {}).get(key)
-    return None if value is None else float(value)
 
 
 def _multiple_of(value: float, base: float, name: str) -> int:
@@ -82,7 +55,7 @@ class TwinWorldConfig:
     #: default steps, 2.5 and 5 ms, also divide the 25 ms period of a 40 Hz LiDAR).
     step_s: float = 0.01
     #: ORCA update period of the pedestrians (s); CrowdNav's 0.25 s. Integer multiple of physics.
-    crowd_step_s: float = 0.25
+    crowd_step_s: float = CROWD_STEP_S
     robot_visible: bool = True
     human_model: HumanModel = HumanModel()
     controller: WheelControllerConfig | None = None  # None: gains from GAINS_FILE, limits from the design

@@ -1,0 +1,72 @@
+"""Checks of config fields, shared by every frozen config of the project.
+
+Each check names the config class, the field and the bad value, so a message reads like
+``WorldConfig.time_step_s must be positive and finite, got nan``.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from typing import Any
+
+
+def _value(config: Any, name: str) -> Any:
+    return getattr(config, name)
+
+
+def _fail(config: Any, name: str, what: str) -> ValueError:
+    return ValueError(f"{type(config).__name__}.{name} must be {what}, got {_value(config, name)!r}")
+
+
+def _is_real(value: Any) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+def require_positive(config: Any, *names: str) -> None:
+    """Each named field is a finite real number > 0."""
+    for name in names:
+        v = _value(config, name)
+        if not (_is_real(v) and math.isfinite(v) and v > 0):
+            raise _fail(config, name, "positive and finite")
+
+
+def require_non_negative(config: Any, *names: str) -> None:
+    """Each named field is a finite real number >= 0."""
+    for name in names:
+        v = _value(config, name)
+        if not (_is_real(v) and math.isfinite(v) and v >= 0):
+            raise _fail(config, name, "non-negative and finite")
+
+
+def require_finite(config: Any, *names: str) -> None:
+    """Each named field is a finite real number."""
+    for name in names:
+        v = _value(config, name)
+        if not (_is_real(v) and math.isfinite(v)):
+            raise _fail(config, name, "finite")
+
+
+def require_int(config: Any, name: str, *, minimum: int = 0) -> None:
+    """The named field is an integer (not a bool) >= `minimum`."""
+    v = _value(config, name)
+    ok = isinstance(v, numbers.Integral) and not isinstance(v, bool) and v >= minimum
+    if not ok:
+        raise _fail(config, name, f"an integer >= {minimum}")
+
+
+def require_in_range(config: Any, name: str, low: float, high: float, *, low_open: bool = False,
+                     high_open: bool = False) -> None:
+    """The named field is a finite real number in [low, high] (open ends where asked)."""
+    v = _value(config, name)
+    ok = _is_real(v) and math.isfinite(v)
+    ok = ok and (v > low if low_open else v >= low) and (v < high if high_open else v <= high)
+    if not ok:
+        lb, hb = "(" if low_open else "[", ")" if high_open else "]"
+        raise _fail(config, name, f"in {lb}{low}, {high}{hb}")
+
+
+def require_choice(config: Any, name: str, choices: tuple) -> None:
+    """The named field is one of `choices`."""
+    if _value(config, name) not in choices:
+        raise _fail(config, name, "one of " + "/".join(map(str, choices)))
