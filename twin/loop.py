@@ -1,0 +1,578 @@
+"""The closed loop of the MuJoCo twin: state estimate -> policy -> latency -> command -> wheels -> physics.
+
+Rates (``LoopConfig``; each period an integer multiple of the physics step, else refused)
+------------------------------------------------------------------------------------------
+=====================  =========================  ===============================================
+stage                  rate                       what runs
+=====================  =========================  ===============================================
+physics                1 / physics_dt_s           ``mj_step`` (2.5 ms rollers, 5 ms fast wheels)
+wheel controller       physics rate               encoder -> PI -> motor torque (inside TwinWorld)
+perception             ``perception_rate_hz``     LiDAR scan -> detection -> tracking (40 Hz);
+                                                  also where ground truth is sampled for metrics
+policy                 ``policy_rate_hz``         NavState -> ``policy.act`` (4 Hz = CrowdNav's
+                                                  0.25 s; a multiple of the perception period)
+crowd (ORCA)           0.25 s                     the pedestrians' new velocities (TwinWorld)
+=====================  =========================  ===============================================
+
+Per policy step ``j`` (time ``t_j = j / policy_rate_hz``): the estimator gives a NavState (ground
+truth through ``twin.navstate.build_navstate``, or the perception estimate); the policy returns a
+world-frame velocity; the latency model (``twin.latency``) says when it is ready, ``t_j + L``,
+rounded up to the next physics step. Until then the rover keeps executing the previous command.
+At activation the world-frame velocity becomes a body-frame ``Command`` through the *odometry*
+heading (the rover does not know its true heading), with a yaw-hold term
+``wz = -heading_hold_gain_per_s * (yaw_odom - yaw_start)``; ``TwinWorld`` turns it into wheel
+speeds (mecanum inverse kinematics) for its wheel controllers. The computer is sequential: while
+an action is being computed no new one starts, so a late action (L > policy period, a *deadline
+miss*) also skips the policy steps it overlaps (``skipped_policy_steps``).
+
+Episodes and scoring: episode ``k`` of ``seed`` is ``episode_scenario(config.scenario, seed, k)``,
+the very scene the kinematic world runs. At the end of every policy period the shared episode rules
+(``twin.episode``, CrowdNav's order timeout -> collision -> goal -> discomfort and eq. 1's reward)
+are evaluated on ground truth; the closest approach during the period is CrowdNav's segment test
+applied to every perception interval (positions sampled at 40 Hz, straight lines in between). A
+physics divergence ends the episode as a failure (neither success, collision nor timeout) with
+its cause in ``physics_failure``. Random streams per (seed, episode): scene and visibility (the
+kinematic world's), policy noise ``twin.noise.EpisodeNoise(seed, [k], j)``, latency draws
+(``twin.latency``), encoder noise (``STREAM_TWIN``) and perception noise (``STREAM_PERCEPTION``).
+
+Observer API (for videos, rerun recordings, tuning: anything that watches a run)
+-------------------------------------------------------------------------------
+``run_episode(world, policy, config, seed=s, episode=k, observers=[obs, ...])`` calls, for each
+observer that defines them:
+
+* ``obs.on_episode_start(start: EpisodeStart)`` once after the reset (``start.world`` is the live
+  ``TwinWorld``: read it, e.g. ``mujoco.Renderer.update_scene(start.world.data, camera)`` to
+  render, never write it);
+* ``obs.on_frame(frame: LoopFrame)`` at every perception tick (40 Hz), the reset state included
+  (``frame.tick == 0``), after the physics of that tick; ``frame.policy_step_end`` is True on the
+  ticks that close a policy period (the ones carrying ``reward`` and ``outcome``);
+* ``obs.on_episode_end(record: TwinEpisodeRecord)`` once.
+
+``LoopFrame`` fields are values (copies), safe to keep. See the dataclass for units and frames.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any, Literal, Protocol
+
+import numpy as np
+
+from twin import constants as C
+from twin.contracts import Command, NavState
+from twin.crowd.humans import HumanModel
+from twin.crowd.scenarios import Scenario, ScenarioConfig, episode_key, episode_scenario
+from twin.episode import (
+    COLLISION,
+    ONGOING,
+    SUCCESS,
+    TIMEOUT,
+    EpisodeAccumulator,
+    EpisodeRecord,
+    EpisodeRules,
+    closest_approach,
+    step_outcome,
+)
+from twin.latency import LatencyModel
+from twin.navstate import build_navstate
+from twin.noise import EpisodeNoise
+
+#: Random-stream ids of ``episode_key(seed, episode, stream)`` used by the loop (scene 0, visibility 1
+#: and policy noise 2 are the kinematic world's and twin.noise's).
+STREAM_TWIN, STREAM_PERCEPTION = 11, 12
+#: Surface distance below which a policy step counts as a personal-space intrusion, m.
+PERSONAL_SPACE_M = 0.5
+_OUTCOME_NAMES = {ONGOING: None, TIMEOUT: "timeout", COLLISION: "collision", SUCCESS: "success"}
+
+
+def _ticks(period_s: float, base_s: float, what: str) -> int:
+    """`period_s` / `base_s` as an integer >= 1, or a ValueError naming both."""
+    ratio = period_s / base_s
+    n = round(ratio)
+    if n < 1 or abs(ratio - n) > 1e-9 * max(1.0, ratio):
+        raise ValueError(f"LoopConfig: {what}")
+    return n
+
+
+@dataclass(frozen=True, kw_only=True)
+class LoopConfig:
+    """The closed loop: rates, wheels, perception, latency, scenes and rules (see the module docstring)."""
+
+    scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
+    robot_visible: bool = True
+    #: 'rollers' (10 passive rollers per wheel) or 'fast' (capsule wheels).
+    wheels: Literal["rollers", "fast"] = "rollers"
+    #: Physics step, s; None: the wheel model's default (2.5 ms rollers, 5 ms fast).
+    physics_dt_s: float | None = None
+    #: LiDAR + perception rate (and ground-truth sampling for the metrics), Hz.
+    perception_rate_hz: float = 40.0
+    #: Policy rate, Hz: CrowdNav's 0.25 s step.
+    policy_rate_hz: float = 1.0 / C.CROWD_STEP_S
+    #: Where the policy's NavState comes from.
+    perception: Literal["ground-truth", "lidar"] = "ground-truth"
+    latency: LatencyModel = field(default_factory=LatencyModel)
+    rules: EpisodeRules = field(default_factory=EpisodeRules)
+    human_model: HumanModel = field(default_factory=HumanModel)
+    #: Yaw hold on the odometry heading, 1/s (the policies command no rotation).
+    heading_hold_gain_per_s: float = 1.0
+    #: Padded human slots of the NavState (None: the scenario's number of humans).
+    max_humans: int | None = None
+
+    def __post_init__(self) -> None:
+        from twin.world.rover_model import DEFAULT_PHYSICS_DT_S
+
+        if self.wheels not in DEFAULT_PHYSICS_DT_S:
+            raise ValueError(f"LoopConfig.wheels must be one of {sorted(DEFAULT_PHYSICS_DT_S)}, got {self.wheels!r}")
+        if self.perception not in ("ground-truth", "lidar"):
+            raise ValueError(f"LoopConfig.perception must be 'ground-truth' or 'lidar', got {self.perception!r}")
+        for name in ("perception_rate_hz", "policy_rate_hz"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"LoopConfig.{name} must be a positive finite rate, got {value!r}")
+        if self.physics_dt_s is not None and not (math.isfinite(self.physics_dt_s) and 0 < self.physics_dt_s <= 0.05):
+            raise ValueError(f"LoopConfig.physics_dt_s must be in (0, 0.05] s, got {self.physics_dt_s!r}")
+        if not (math.isfinite(self.heading_hold_gain_per_s) and self.heading_hold_gain_per_s >= 0):
+            raise ValueError(f"LoopConfig.heading_hold_gain_per_s must be >= 0, got {self.heading_hold_gain_per_s!r}")
+        if self.max_humans is not None and self.max_humans < self.scenario.num_humans:
+            raise ValueError(f"LoopConfig.max_humans={self.max_humans} is below scenario.num_humans="
+                             f"{self.scenario.num_humans}")
+        dt = self.dt_s
+        _ticks(self.perception_period_s, dt,
+               f"perception period 1/perception_rate_hz = {self.perception_period_s:g} s "
+               f"({self.perception_rate_hz:g} Hz) is not an integer multiple of the physics step {dt:g} s")
+        _ticks(self.policy_period_s, dt,
+               f"policy period 1/policy_rate_hz = {self.policy_period_s:g} s ({self.policy_rate_hz:g} Hz) "
+               f"is not an integer multiple of the physics step {dt:g} s")
+        _ticks(self.policy_period_s, self.perception_period_s,
+               f"policy period {self.policy_period_s:g} s ({self.policy_rate_hz:g} Hz) is not an integer multiple "
+               f"of the perception period {self.perception_period_s:g} s ({self.perception_rate_hz:g} Hz)")
+        _ticks(C.CROWD_STEP_S, dt, f"the crowd step {C.CROWD_STEP_S} s is not an integer multiple of the physics "
+                                   f"step {dt:g} s")
+        if abs(self.rules.time_step_s - self.policy_period_s) > 1e-9:
+            raise ValueError(f"LoopConfig.rules.time_step_s ({self.rules.time_step_s} s) must equal the policy "
+                             f"period ({self.policy_period_s:g} s): the rules score one policy step at a time")
+
+    @property
+    def dt_s(self) -> float:
+        """The physics step (s): the wheel controller runs at this rate too."""
+        from twin.world.rover_model import DEFAULT_PHYSICS_DT_S
+
+        return DEFAULT_PHYSICS_DT_S[self.wheels] if self.physics_dt_s is None else float(self.physics_dt_s)
+
+    @property
+    def perception_period_s(self) -> float:
+        return 1.0 / self.perception_rate_hz
+
+    @property
+    def policy_period_s(self) -> float:
+        return 1.0 / self.policy_rate_hz
+
+    @property
+    def ticks_per_perception(self) -> int:
+        """Physics steps per perception tick."""
+        return _ticks(self.perception_period_s, self.dt_s, "perception period")
+
+    @property
+    def perception_per_policy(self) -> int:
+        """Perception ticks per policy step."""
+        return _ticks(self.policy_period_s, self.perception_period_s, "policy period")
+
+    def rates(self) -> dict:
+        """Every rate of the loop, Hz (written into run folders)."""
+        return {"physics_hz": 1.0 / self.dt_s, "wheel_controller_hz": 1.0 / self.dt_s,
+                "perception_hz": self.perception_rate_hz, "lidar_hz": self.perception_rate_hz
+                if self.perception == "lidar" else None, "policy_hz": self.policy_rate_hz,
+                "crowd_hz": 1.0 / C.CROWD_STEP_S}
+
+    def to_dict(self) -> dict:
+        out = asdict(self)
+        out["physics_dt_s"] = self.dt_s
+        out["rates_hz"] = self.rates()
+        return out
+
+    def world_config(self):
+        """The TwinWorldConfig this loop drives (one step call per perception tick)."""
+        from twin.world.scene import SceneConfig
+        from twin.world.twin_world import TwinWorldConfig
+
+        scene = SceneConfig(wheels=self.wheels, physics_dt_s=self.dt_s)
+        return TwinWorldConfig(scene=scene, step_s=self.perception_period_s, crowd_step_s=C.CROWD_STEP_S,
+                               robot_visible=self.robot_visible, human_model=self.human_model)
+
+
+# ------------------------------------------------------------------------------------------------- frames
+
+
+@dataclass(frozen=True, kw_only=True)
+class EpisodeStart:
+    """Handed to ``observer.on_episode_start`` after the reset."""
+
+    seed: int
+    episode: int
+    scenario: Scenario
+    config: LoopConfig
+    policy_name: str
+    #: The live TwinWorld (read only: render it, never step or write it).
+    world: Any
+
+
+@dataclass(frozen=True, kw_only=True)
+class LoopFrame:
+    """What happened in one perception tick (40 Hz). World frame z up; robot frame x forward, y left."""
+
+    seed: int
+    episode: int
+    #: Perception tick index (0: the reset state) and simulated time at its end, s.
+    tick: int
+    time_s: float
+    #: Index of the policy step this tick belongs to.
+    policy_step: int
+    #: True state at the end of the tick (twin.world.twin_world.GroundTruth).
+    truth: Any
+    #: The rover's own pose estimate (3,) x, y (m), yaw (rad).
+    odometry_pose_world: np.ndarray
+    #: LiDAR scan / detections / tracks of this tick (None with ground-truth perception).
+    scan: Any = None
+    detections: Any = None
+    tracks: Any = None
+    #: The NavState of the latest action computed (the policy's input), None before the first.
+    navstate: NavState | None = None
+    #: True on the tick whose start issued a new action (its latency starts here).
+    action_issued: bool = False
+    #: The body-frame command being executed at the end of the tick, and its world-frame velocity (2,) m/s.
+    command: Command = Command(vx=0.0, vy=0.0, wz=0.0)
+    command_vel_world: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    #: Achieved robot velocity at the end of the tick, world frame (2,) m/s (ground truth).
+    achieved_vel_world: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    #: Latency of the latest action issued, s (None before the first), and whether it missed the deadline.
+    latency_s: float | None = None
+    deadline_miss: bool = False
+    #: True on the last tick of a policy period: the episode rules were evaluated on it.
+    policy_step_end: bool = False
+    #: Reward of the policy step that ends on this tick (None on other ticks).
+    reward: float | None = None
+    #: 'success' | 'collision' | 'timeout' | 'physics_failure' on the episode's last tick, else None.
+    outcome: str | None = None
+
+
+class Observer(Protocol):
+    """Anything with some of on_episode_start(EpisodeStart), on_frame(LoopFrame), on_episode_end(record)."""
+
+    def on_frame(self, frame: LoopFrame) -> None: ...
+
+
+# --------------------------------------------------------------------------------------------- estimators
+
+
+@dataclass
+class Perceived:
+    """What a state estimator returns from a sensor tick (None fields with ground truth)."""
+
+    scan: Any = None
+    detections: Any = None
+    tracks: Any = None
+
+
+class GroundTruthEstimator:
+    """The true robot and human state as the policy's NavState (separates physics from perception error)."""
+
+    name = "ground-truth"
+
+    def __init__(self, config: LoopConfig):
+        self.config = config
+
+    def reset(self, world, scenario: Scenario, first, seed: int) -> None:
+        self.scenario = scenario
+
+    def sense(self, world, step) -> Perceived:
+        return Perceived()
+
+    def navstate(self, step) -> NavState:
+        truth, sc = step.truth, self.scenario
+        return build_navstate(
+            truth.robot_pose_world[:2], truth.robot_vel_world[:2], sc.robot_goal, truth.human_pos_world,
+            truth.human_vel_world, sc.human_radius, v_pref=self.config.rules.v_pref_mps,
+            robot_radius=sc.robot_radius, max_humans=self.config.max_humans,
+        )
+
+    def metrics(self) -> dict:
+        return {}
+
+
+def make_estimator(config: LoopConfig):
+    """The state estimator `config.perception` asks for."""
+    if config.perception == "ground-truth":
+        return GroundTruthEstimator(config)
+    raise ValueError("LoopConfig.perception='lidar' needs twin.perception (not available yet)")
+
+
+# ------------------------------------------------------------------------------------------------ records
+
+
+@dataclass(frozen=True, kw_only=True)
+class TwinEpisodeRecord(EpisodeRecord):
+    """The shared episode metrics plus the twin's own."""
+
+    wheels: str
+    perception: str
+    latency_profile: str
+    #: Share of policy steps whose closest robot-human surface distance was < 0.5 m.
+    personal_space_share: float
+    #: RMS jerk of the achieved velocity sampled at the policy rate, m/s^3.
+    jerk_rms_m_s3: float
+    #: RMS of |achieved - commanded| world-frame velocity over the perception ticks, m/s.
+    velocity_tracking_rmse_m_s: float
+    #: Latencies of the actions computed, s (one per action).
+    latencies_s: tuple[float, ...]
+    #: Actions whose latency exceeded the policy period.
+    deadline_misses: int
+    #: Policy steps at which no action started because the previous one was still being computed.
+    skipped_policy_steps: int
+    #: Simulated time of rover-pedestrian contact (physics), s.
+    contact_time_s: float
+    #: Odometry position error at the end of the episode, m.
+    odometry_error_m: float
+    #: Cause of a physics divergence ('' when none).
+    physics_failure: str
+    #: Perception metrics of the episode ({} with ground truth).
+    perception_metrics: dict
+    #: Wall-clock of the episode, s (not part of the summary).
+    wall_s: float
+
+    @property
+    def latency_mean_s(self) -> float:
+        return float(np.mean(self.latencies_s)) if self.latencies_s else float("nan")
+
+
+def record_from_dict(d: dict) -> TwinEpisodeRecord:
+    """A record back from its JSON form (run folders)."""
+    names = {f.name for f in fields(TwinEpisodeRecord)}
+    d = {k: v for k, v in d.items() if k in names}
+    d["latencies_s"] = tuple(d.get("latencies_s", ()))
+    for k in ("time_to_goal_s", "min_distance_m"):
+        if d.get(k) is None:
+            d[k] = float("nan")
+    return TwinEpisodeRecord(**d)
+
+
+# ----------------------------------------------------------------------------------------------- the loop
+
+
+def body_command(vel_world: np.ndarray, yaw_odom: float, yaw_ref: float, gain: float) -> Command:
+    """World-frame velocity (2,) -> body-frame Command through the odometry heading, with yaw hold."""
+    c, s = math.cos(yaw_odom), math.sin(yaw_odom)
+    err = (yaw_odom - yaw_ref + math.pi) % (2.0 * math.pi) - math.pi
+    return Command(vx=float(c * vel_world[0] + s * vel_world[1]), vy=float(-s * vel_world[0] + c * vel_world[1]),
+                   wz=float(-gain * err))
+
+
+@dataclass
+class _Pending:
+    activation_tick: int  # physics step at which the command takes effect
+    vel_world: np.ndarray
+    latency_s: float
+
+
+def _dispatch(observers: Sequence[Any], hook: str, arg: Any) -> None:
+    for o in observers:
+        fn = getattr(o, hook, None)
+        if fn is not None:
+            fn(arg)
+
+
+class LoopTimers:
+    """Wall-clock per stage, s, summed over episodes (for the benchmark's profile)."""
+
+    def __init__(self) -> None:
+        self.physics = self.perception = self.policy = self.total = 0.0
+        self.sim_s = 0.0
+
+    def as_dict(self) -> dict:
+        return {"physics_s": self.physics, "perception_s": self.perception, "policy_s": self.policy,
+                "total_s": self.total, "sim_s": self.sim_s}
+
+
+def run_episode(
+    world, policy, config: LoopConfig, *, seed: int, episode: int, observers: Sequence[Any] = (),
+    estimator=None, timers: LoopTimers | None = None,
+) -> TwinEpisodeRecord:
+    """Run episode `episode` of `seed` in `world` (a TwinWorld built from ``config.world_config()``)."""
+    t_wall = time.perf_counter()
+    sc = episode_scenario(config.scenario, seed, episode)
+    est = estimator if estimator is not None else make_estimator(config)
+    rules = config.rules
+    dt = config.dt_s
+    k_tick = config.ticks_per_perception
+    n_per_policy = config.perception_per_policy
+    period = config.policy_period_s
+    nfe = int(getattr(policy, "nfe", 0))
+    pname = str(getattr(policy, "name", type(policy).__name__))
+    want_frames = any(hasattr(o, "on_frame") for o in observers)
+
+    out = world.reset(sc, seed=episode_key(seed, episode, STREAM_TWIN))
+    est.reset(world, sc, out, episode_key(seed, episode, STREAM_PERCEPTION))
+    _dispatch(observers, "on_episode_start", EpisodeStart(seed=seed, episode=episode, scenario=sc, config=config,
+                                                          policy_name=pname, world=world))
+    yaw_ref = float(out.odometry_pose_world[2])
+    acc = EpisodeAccumulator(rules, 1)
+    command = Command(vx=0.0, vy=0.0, wz=0.0)
+    cmd_vel = np.zeros(2)
+    pending: _Pending | None = None
+    navstate: NavState | None = None
+    latencies: list[float] = []
+    misses = skipped = 0
+    last_latency: float | None = None
+    last_miss = False
+    contact_ticks = 0
+    track_sq, track_n = 0.0, 0
+    step_vels = [out.truth.robot_vel_world[:2].copy()]
+    ps_steps = 0
+    tick = 0  # physics steps so far
+    frame_i = 0
+    outcome = ONGOING
+    failure = ""
+    sensed = est.sense(world, out)
+    if want_frames:
+        _dispatch(observers, "on_frame", LoopFrame(
+            seed=seed, episode=episode, tick=0, time_s=out.truth.time_s, policy_step=0, truth=out.truth,
+            odometry_pose_world=out.odometry_pose_world, scan=sensed.scan, detections=sensed.detections,
+            tracks=sensed.tracks, achieved_vel_world=out.truth.robot_vel_world[:2].copy()))
+    j = 0
+    while True:
+        issued = False
+        if pending is None:
+            ta = time.perf_counter()
+            navstate = est.navstate(out)
+            tb = time.perf_counter()
+            vel = np.asarray(policy.act(navstate, generator=EpisodeNoise(seed, [episode], j)), np.float64)[0]
+            measured = time.perf_counter() - tb
+            if timers is not None:
+                timers.perception += tb - ta
+                timers.policy += measured
+            lat = config.latency.draw(nfe, measured, seed, episode, j)
+            delay = max(0, math.ceil(lat / dt - 1e-9))
+            pending = _Pending(activation_tick=tick + delay, vel_world=vel, latency_s=lat)
+            latencies.append(lat)
+            last_latency, last_miss = lat, lat > period + 1e-12
+            misses += int(last_miss)
+            issued = True
+        else:
+            skipped += 1
+        t_before = j * period
+        step_path = 0.0
+        dmin = math.inf
+        for c in range(n_per_policy):
+            prev = out
+            end = tick + k_tick
+            tp = time.perf_counter()
+            if pending is not None and pending.activation_tick <= end:
+                if pending.activation_tick > tick:
+                    out = world.step(command, (pending.activation_tick - tick) * dt)
+                    tick = pending.activation_tick
+                command = body_command(pending.vel_world, float(out.odometry_pose_world[2]), yaw_ref,
+                                       config.heading_hold_gain_per_s)
+                cmd_vel = pending.vel_world
+                pending = None
+                if end > tick:
+                    out = world.step(command, (end - tick) * dt)
+            else:
+                out = world.step(command, k_tick * dt)
+            tick = end
+            tq = time.perf_counter()
+            if timers is not None:
+                timers.physics += tq - tp
+            if out.failure is not None:
+                failure = out.failure.cause
+                break
+            sensed = est.sense(world, out)
+            if timers is not None:
+                timers.perception += time.perf_counter() - tq
+            truth = out.truth
+            step_path += float(np.linalg.norm(truth.robot_pose_world[:2] - prev.truth.robot_pose_world[:2]))
+            if len(sc.human_radius):
+                p0, p1 = prev.truth, truth
+                span = p1.time_s - p0.time_s
+                d = closest_approach(
+                    p0.robot_pose_world[None, :2], ((p1.robot_pose_world[:2] - p0.robot_pose_world[:2]) / span)[None],
+                    p0.human_pos_world[None], ((p1.human_pos_world - p0.human_pos_world) / span)[None],
+                    sc.human_radius[None], sc.robot_radius, span,
+                )
+                dmin = min(dmin, float(d[0]))
+            contact_ticks += any(ct.kind == "rover_pedestrian" for ct in out.contacts)
+            err = truth.robot_vel_world[:2] - cmd_vel
+            track_sq += float(err @ err)
+            track_n += 1
+            frame_i += 1
+            if want_frames and c < n_per_policy - 1:
+                _dispatch(observers, "on_frame", LoopFrame(
+                    seed=seed, episode=episode, tick=frame_i, time_s=truth.time_s, policy_step=j, truth=truth,
+                    odometry_pose_world=out.odometry_pose_world, scan=sensed.scan, detections=sensed.detections,
+                    tracks=sensed.tracks, navstate=navstate, action_issued=issued and c == 0, command=command,
+                    command_vel_world=np.array(cmd_vel), achieved_vel_world=truth.robot_vel_world[:2].copy(),
+                    latency_s=last_latency, deadline_miss=last_miss))
+        if failure:
+            outcome_name = "physics_failure"
+            if want_frames:
+                _dispatch(observers, "on_frame", LoopFrame(
+                    seed=seed, episode=episode, tick=frame_i, time_s=out.truth.time_s, policy_step=j,
+                    truth=out.truth, odometry_pose_world=out.odometry_pose_world, navstate=navstate,
+                    command=command, command_vel_world=np.array(cmd_vel),
+                    achieved_vel_world=out.truth.robot_vel_world[:2].copy(), latency_s=last_latency,
+                    deadline_miss=last_miss, policy_step_end=True, outcome=outcome_name))
+            break
+        truth = out.truth
+        goal_dist = float(np.linalg.norm(truth.robot_pose_world[:2] - sc.robot_goal))
+        o, r, disc = step_outcome(rules, np.array([t_before]), np.array([dmin]), np.array([goal_dist]),
+                                  sc.robot_radius)
+        outcome = int(o[0])
+        ps_steps += int(dmin < PERSONAL_SPACE_M)
+        acc.add([0], r, disc, np.array([dmin]), np.array([step_path]), step_s=period)
+        step_vels.append(truth.robot_vel_world[:2].copy())
+        if want_frames:
+            _dispatch(observers, "on_frame", LoopFrame(
+                seed=seed, episode=episode, tick=frame_i, time_s=truth.time_s, policy_step=j, truth=truth,
+                odometry_pose_world=out.odometry_pose_world, scan=sensed.scan, detections=sensed.detections,
+                tracks=sensed.tracks, navstate=navstate, action_issued=issued and n_per_policy == 1,
+                command=command, command_vel_world=np.array(cmd_vel),
+                achieved_vel_world=truth.robot_vel_world[:2].copy(), latency_s=last_latency,
+                deadline_miss=last_miss, policy_step_end=True, reward=float(r[0]),
+                outcome=_OUTCOME_NAMES[outcome]))
+        j += 1
+        if outcome != ONGOING:
+            break
+
+    base = acc.record(0, outcome=outcome, episode_id=episode, seed=seed, scenario=config.scenario.kind,
+                      num_humans=config.scenario.num_humans, robot_visible=config.robot_visible)
+    v = np.asarray(step_vels)
+    jerk = np.diff(v, n=2, axis=0) / period**2 if len(v) >= 3 else np.zeros((0, 2))
+    truth = out.truth
+    record = TwinEpisodeRecord(
+        **asdict(base),
+        wheels=config.wheels, perception=config.perception, latency_profile=config.latency.profile,
+        personal_space_share=ps_steps / max(base.steps, 1),
+        jerk_rms_m_s3=float(np.sqrt(np.mean(np.sum(jerk**2, axis=1)))) if len(jerk) else 0.0,
+        velocity_tracking_rmse_m_s=math.sqrt(track_sq / max(track_n, 1)),
+        latencies_s=tuple(float(x) for x in latencies), deadline_misses=misses, skipped_policy_steps=skipped,
+        contact_time_s=contact_ticks * config.perception_period_s,
+        odometry_error_m=float(np.linalg.norm(out.odometry_pose_world[:2] - truth.robot_pose_world[:2])),
+        physics_failure=failure, perception_metrics=est.metrics(), wall_s=time.perf_counter() - t_wall,
+    )
+    if timers is not None:
+        timers.total += record.wall_s
+        timers.sim_s += truth.time_s
+    _dispatch(observers, "on_episode_end", record)
+    return record
+
+
+def make_world(config: LoopConfig):
+    """The TwinWorld for `config` (compiles a scene per crowd size on first use)."""
+    from twin.world.twin_world import TwinWorld
+
+    return TwinWorld(config.world_config())
+
+
+def with_humans(config: LoopConfig, humans: int) -> LoopConfig:
+    return replace(config, scenario=replace(config.scenario, num_humans=humans))
