@@ -13,7 +13,6 @@ so a yaw rate counts as the rim speed of the 0.3 m footprint.
 
 from __future__ import annotations
 
-import json
 from dataclasses import replace
 from pathlib import Path
 
@@ -21,7 +20,8 @@ import numpy as np
 
 from twin.contracts import Command
 from twin.crowd.scenarios import Scenario
-from twin.world.twin_world import CALIBRATION_FILE, TwinWorld, TwinWorldConfig, calibration_key
+from twin.world.calibration_store import CALIBRATION_FILE, WHEEL_RADIUS, YAW_LEVER, CalibrationStore, calibration_key
+from twin.world.twin_world import TwinWorld, TwinWorldConfig
 
 #: Commands of the tracking test (forward, sideways, diagonal, rotation), body frame.
 TRACKING_COMMANDS: dict[str, Command] = {
@@ -110,12 +110,7 @@ def write_calibration(
 ) -> None:
     """Merge effective radii and yaw levers (keys from `calibration_key`) into the calibration file
     (or, with `replace_all`, write only these)."""
-    data = json.loads(Path(path).read_text()) if Path(path).exists() and not replace_all else {}
-    data.setdefault("effective_wheel_radius_m", {}).update({k: float(v) for k, v in radii.items()})
-    data.setdefault("effective_yaw_lever_m", {}).update({k: float(v) for k, v in levers.items()})
-    if provenance:
-        data.setdefault("provenance", {}).update(provenance)
-    Path(path).write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    CalibrationStore(path).put({WHEEL_RADIUS: radii, YAW_LEVER: levers}, provenance, replace_all)
 
 
 __all__ = [

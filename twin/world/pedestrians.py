@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from twin.crowd.humans import HumanModel, human_velocities
-from twin.world.rover_model import BIT_CHASSIS, BIT_PEDESTRIAN, BIT_WALL, GROUP_PEDESTRIAN
+from twin.world.layers import BIT_CHASSIS, BIT_PEDESTRIAN, BIT_WALL, GROUP_PEDESTRIAN
 
 
 @dataclass(frozen=True, kw_only=True)

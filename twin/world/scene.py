@@ -1,4 +1,4 @@
-"""The twin's scene, composed with dm_control.mjcf: arena (floor, optional walls), rover, pedestrians."""
+"""The twin's scene, composed with dm_control.mjcf: the arena (twin.world.arena), the rover, the pedestrians."""
 
 from __future__ import annotations
 
@@ -8,17 +8,12 @@ from dataclasses import dataclass
 import mujoco
 from dm_control import mjcf
 
+from twin.world.arena import ArenaConfig, arena_xml
 from twin.world.pedestrians import PedestrianConfig, add_pedestrians
 from twin.world.rover_model import (
     ASSET_DIR,
-    BIT_CHASSIS,
-    BIT_PEDESTRIAN,
-    BIT_WALL,
     DEFAULT_NUM_ROLLERS,
     DEFAULT_PHYSICS_DT_S,
-    FLOOR_CONAFFINITY,
-    FLOOR_CONTYPE,
-    GROUP_WORLD,
     WHEEL_MODELS,
     RoverDesign,
     rover_xml,
@@ -27,22 +22,6 @@ from twin.world.rover_model import (
 
 ROVER_PREFIX = "rover/"
 ROVER_ROOT_JOINT = "rover_root"
-
-
-@dataclass(frozen=True, kw_only=True)
-class ArenaConfig:
-    """Open floor of side 2 * half_size_m, optionally closed by walls (m)."""
-
-    half_size_m: float = 12.0
-    walls: bool = False
-    wall_height_m: float = 1.0
-    wall_thickness_m: float = 0.1
-
-    def __post_init__(self) -> None:
-        for name in ("half_size_m", "wall_height_m", "wall_thickness_m"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"ArenaConfig.{name} must be positive, got {value!r}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -76,42 +55,10 @@ class SceneConfig:
 
 def build_scene(config: SceneConfig) -> mjcf.RootElement:
     """The scene as an mjcf model (not compiled)."""
-    arena = mjcf.RootElement(model="twin_arena")
-    arena.compiler.angle = "radian"
-    arena.option.timestep = config.physics_dt_s
-    arena.option.integrator = "implicitfast"
-    arena.option.jacobian = "sparse"
-    arena.option.cone = config.cone
-    arena.visual.headlight.diffuse = [0.6, 0.6, 0.6]
-    arena.visual.headlight.ambient = [0.3, 0.3, 0.3]
-    arena.visual.headlight.specular = [0, 0, 0]
-    getattr(arena.visual, "global").offwidth = 1280
-    getattr(arena.visual, "global").offheight = 720
-    arena.asset.add(
-        "texture", name="grid", type="2d", builtin="checker", rgb1=[0.35, 0.38, 0.42], rgb2=[0.28, 0.3, 0.34],
-        width=512, height=512,
-    )
-    arena.asset.add("material", name="floor", texture="grid", texrepeat=[1, 1], texuniform=True, reflectance=0)
-    arena.asset.add("material", name="wall", rgba=[0.6, 0.6, 0.65, 1])
-    arena.worldbody.add("light", name="sun", pos=[0, 0, 6], dir=[0, 0, -1], directional=True)
-    half = config.arena.half_size_m
-    floor = arena.worldbody.add(
-        "geom", name="floor", type="plane", size=[half, half, 0.05], material="floor",
-        contype=FLOOR_CONTYPE, conaffinity=FLOOR_CONAFFINITY, group=GROUP_WORLD,
-    )
-    if config.arena.walls:
-        t, h = config.arena.wall_thickness_m, config.arena.wall_height_m
-        for name, pos, size in (
-            ("wall_north", [0, half + t / 2, h / 2], [half + t, t / 2, h / 2]),
-            ("wall_south", [0, -half - t / 2, h / 2], [half + t, t / 2, h / 2]),
-            ("wall_east", [half + t / 2, 0, h / 2], [t / 2, half, h / 2]),
-            ("wall_west", [-half - t / 2, 0, h / 2], [t / 2, half, h / 2]),
-        ):
-            arena.worldbody.add(
-                "geom", name=name, type="box", pos=pos, size=size, material="wall",
-                contype=BIT_WALL, conaffinity=BIT_CHASSIS | BIT_PEDESTRIAN, group=GROUP_WORLD,
-            )
-
+    arena = mjcf.from_xml_string(arena_xml(
+        config.arena, model_name="twin_arena", physics_dt_s=config.physics_dt_s, cone=config.cone,
+    ))
+    floor = arena.find("geom", "floor")
     rover = mjcf.from_xml_string(
         rover_xml(config.wheels, config.num_rollers, config.design), model_dir=str(ASSET_DIR)
     )
