@@ -6,7 +6,14 @@ import pytest
 from twin.crowd.kinematic import KinematicWorld, WorldConfig
 from twin.crowd.scenarios import ScenarioConfig
 from twin.episode import (
-    COLLISION, ONGOING, SUCCESS, TIMEOUT, EpisodeAccumulator, EpisodeRules, closest_approach, step_outcome,
+    COLLISION,
+    ONGOING,
+    SUCCESS,
+    TIMEOUT,
+    EpisodeAccumulator,
+    EpisodeRules,
+    closest_approach,
+    step_outcome,
 )
 
 
@@ -24,7 +31,7 @@ def test_kernel_matches_reference_on_random_trajectories(kind, humans, seed, exp
     rng = np.random.default_rng(seed)
     goal_dir = None
     records = {}
-    for step in range(120):
+    for _ in range(120):
         if world.all_done:
             break
         gt = world.ground_truth()

@@ -83,7 +83,7 @@ class WorldConfig:
         require_int(self, "num_envs", minimum=1)
         require_positive(self, "time_step_s", "time_limit_s", "v_pref_mps")
         require_in_range(self, "gamma", 0.0, 1.0, low_open=True)
-        self.rules  # validates the remaining episode-rule fields
+        _ = self.rules  # validates the remaining episode-rule fields
         if self.max_humans is not None and self.max_humans < self.scenario.num_humans:
             raise ValueError(
                 f"WorldConfig.max_humans={self.max_humans} is below scenario.num_humans={self.scenario.num_humans}"
