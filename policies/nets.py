@@ -19,6 +19,7 @@ import torch
 from torch import nn
 
 from twin.contracts import NavState
+from twin.validation import require_int
 
 #: Width of the per-human joint feature vector of :func:`joint_features` (CrowdNav/SARL layout).
 JOINT_FEATURES = 13
@@ -142,8 +143,7 @@ class EncoderConfig:
 
     def __post_init__(self) -> None:
         for name in ("human_hidden", "attention_hidden", "feature_dim", "embed_dim"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"EncoderConfig.{name} must be positive, got {getattr(self, name)}")
+            require_int(self, name, minimum=1)
 
 
 class StateEncoder(nn.Module):

@@ -14,7 +14,6 @@ controller measures wheel speed itself from the encoder: count increment over on
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -22,6 +21,7 @@ import numba
 import numpy as np
 
 from twin.rover.encoders import EncoderConfig, count
+from twin.validation import require_non_negative, require_positive
 
 GAINS_FILE = Path(__file__).resolve().parents[2] / "assets" / "rover" / "controller_gains.json"
 
@@ -35,10 +35,7 @@ class WheelGains:
     kff_nm_s_per_rad: float = 0.0  # viscous feed-forward on the target speed
 
     def __post_init__(self) -> None:
-        for name in ("kp_nm_s_per_rad", "ki_nm_per_rad", "kff_nm_s_per_rad"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0.0):
-                raise ValueError(f"WheelGains.{name} must be finite and >= 0, got {value!r}")
+        require_non_negative(self, "kp_nm_s_per_rad", "ki_nm_per_rad", "kff_nm_s_per_rad")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -50,10 +47,7 @@ class WheelControllerConfig:
     speed_limit_rad_s: float = 30.0
 
     def __post_init__(self) -> None:
-        for name in ("torque_limit_nm", "speed_limit_rad_s"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"WheelControllerConfig.{name} must be positive, got {value!r}")
+        require_positive(self, "torque_limit_nm", "speed_limit_rad_s")
 
 
 def load_gains(path: Path = GAINS_FILE) -> WheelGains:

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from twin.validation import require_int, require_non_negative
+
 
 @dataclass(frozen=True, kw_only=True)
 class EncoderConfig:
@@ -23,10 +25,8 @@ class EncoderConfig:
     count_noise_std: float = 0.0
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.counts_per_rev, int) and self.counts_per_rev > 0):
-            raise ValueError(f"EncoderConfig.counts_per_rev must be a positive int, got {self.counts_per_rev!r}")
-        if not (math.isfinite(self.count_noise_std) and self.count_noise_std >= 0.0):
-            raise ValueError(f"EncoderConfig.count_noise_std must be >= 0, got {self.count_noise_std!r}")
+        require_int(self, "counts_per_rev", minimum=1)
+        require_non_negative(self, "count_noise_std")
 
     @property
     def rad_per_count(self) -> float:
