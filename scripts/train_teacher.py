@@ -53,6 +53,7 @@ from policies.teacher.qsm import (
     soft_update,
 )
 from policies.teacher.replay import NStepAccumulator, ReplayBuffer
+from policies.training.worlds import CrowdCell, WorldMix, parse_cells
 
 PHASES = ("demos", "bc", "critic", "online", "done")
 
@@ -84,9 +85,18 @@ class Args:
     demo_visibility: str = "mixed"
     """robot visibility of the ORCA demonstration episodes"""
     num_envs: int = 32
-    """parallel environments of online collection"""
+    """parallel environments of online collection (with --mix: the sum of the cells' envs, set from it)"""
     demo_envs: int = 64
     """parallel environments of the ORCA demonstrations"""
+    mix: str = ""
+    """crowd mix of the online and demonstration worlds: comma-separated kind:humans:envs cells stepped side
+    by side (e.g. circle:5:4,square:30:4; the demonstrations scale each cell's envs by demo_envs / num_envs);
+    empty: one world of scenario, num_humans and num_envs"""
+    max_humans: int = 0
+    """human slots every training observation is padded to (0: the largest crowd of the mix)"""
+    init_actor: str = ""
+    """warm start: teacher checkpoint stem whose actor weights and architecture replace the initial actor
+    (pass --bc-updates 0 to skip behaviour cloning)"""
 
     # data
     demo_episodes: int = 2000
@@ -111,6 +121,9 @@ class Args:
     """gradient updates (critic + actor) per vector environment step"""
     learning_starts_steps: int = 0
     """online vector steps collected before online updates begin"""
+    actor_starts_updates: int = 0
+    """online updates that fit the critic alone before the actor's updates begin (a critic warm-up on the
+    policy's own data, e.g. after --init-actor)"""
     actor_lr: float = 3e-4
     """actor Adam learning rate (taken from the command line also when resuming)"""
     critic_lr: float = 3e-4
@@ -159,6 +172,11 @@ class Args:
     """episodes per visibility of each periodic evaluation"""
     eval_seed: int = 100_000
     """first seed of the periodic evaluations (distinct from the 500 test seeds)"""
+    eval_cells: str = ""
+    """cells of the periodic evaluations, comma-separated kind:humans (empty: scenario:num_humans); the
+    selection score is the mean success over cells and visibilities"""
+    final_eval_cells: str = ""
+    """cells of the final (shipped) evaluation, comma-separated kind:humans (empty: scenario:num_humans)"""
     checkpoint_every_minutes: float = 5.0
     """minutes between resume checkpoints"""
     final_eval_episodes: int = 500
@@ -180,6 +198,13 @@ class Args:
             raise ValueError(f"Args.explore_noise must be >= 0, got {self.explore_noise}")
         if self.scenario not in ("circle", "square"):
             raise ValueError(f"Args.scenario must be circle or square, got {self.scenario!r}")
+        for name in ("mix", "eval_cells", "final_eval_cells"):
+            if getattr(self, name):
+                parse_cells(getattr(self, name))  # a bad spec fails here, before any work
+        if self.mix and sum(c.num_envs for c in parse_cells(self.mix)) != self.num_envs:
+            self.num_envs = sum(c.num_envs for c in parse_cells(self.mix))
+        if self.max_humans < 0 or (self.mix and 0 < self.max_humans < self.most_humans()):
+            raise ValueError(f"Args.max_humans must be 0 or >= the mix's largest crowd, got {self.max_humans}")
         if self.smoke:
             self.demo_episodes = min(self.demo_episodes, 8)
             self.demo_envs = min(self.demo_envs, 8)
@@ -202,8 +227,22 @@ class Args:
                     actor_hidden=(32, 32), critic_hidden=(32, 32), time_embed_dim=8,
                     critic_layernorm=self.critic_layernorm,
                 ).to_dict()
+        if not self.teacher and self.init_actor:
+            from policies.checkpoint import read_metadata
+
+            self.teacher = {**read_metadata(self.init_actor)["teacher_config"], "critic_layernorm": self.critic_layernorm}
         if not self.teacher:
             self.teacher = TeacherConfig(critic_layernorm=self.critic_layernorm).to_dict()
+
+    def most_humans(self) -> int:
+        """Human slots of the training observations and the replay buffer."""
+        if self.max_humans:
+            return self.max_humans
+        return max(c.num_humans for c in parse_cells(self.mix)) if self.mix else self.num_humans
+
+    def cells(self, spec: str) -> tuple[CrowdCell, ...]:
+        """Evaluation cells of `spec` (default: the training scenario)."""
+        return parse_cells(spec) if spec else (CrowdCell(kind=self.scenario, num_humans=self.num_humans),)
 
 
 def parse_args(argv: list[str]) -> Args:
@@ -247,6 +286,10 @@ def git_commit() -> str:
 
 
 def make_world(args: Args, visibility: str, num_envs: int, num_humans: int | None = None, kind: str | None = None):
+    if args.mix:
+        scale = num_envs / args.num_envs
+        cells = tuple(dataclasses.replace(c, num_envs=max(1, round(c.num_envs * scale))) for c in parse_cells(args.mix))
+        return WorldMix(cells, visibility=visibility, max_humans=args.most_humans())
     from twin.crowd.kinematic import KinematicWorld, WorldConfig
     from twin.crowd.scenarios import ScenarioConfig
 
@@ -292,6 +335,10 @@ class Trainer:
         self.config = TeacherConfig.from_dict(args.teacher)
         self.schedule = Schedule(self.config.schedule)
         self.actor = Actor(self.config)
+        if args.init_actor:
+            from policies.teacher.policy import actor_from_tensors
+
+            self.actor.load_state_dict(actor_from_tensors(load_checkpoint(args.init_actor)[0], self.config).state_dict())
         self.critic = TwinCritic(self.config)
         self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=args.actor_lr)
@@ -385,7 +432,7 @@ class Trainer:
         self.commands = list(meta.get("commands", []))
         self.set_lr(1.0)
         if (self.out / "replay.npz").is_file():
-            self._ensure_buffer(self.args.num_humans)
+            self._ensure_buffer(self.args.most_humans())
             self.buffer.load(self.out / "replay.npz")
         return True
 
@@ -470,7 +517,7 @@ class Trainer:
         orca = make_policy("orca")
         obs = world.reset(seed=int(self.np_world.integers(2**31)))
         self._ensure_buffer(obs.max_humans)
-        acc = NStepAccumulator(args.demo_envs, args.n_step)
+        acc = NStepAccumulator(obs.batch_size, args.n_step)
         done_episodes = 0
         while done_episodes < args.demo_episodes:
             a_world = np.asarray(orca.act(obs), dtype=np.float64)
@@ -551,7 +598,7 @@ class Trainer:
         args = self.args
         world = make_world(args, args.visibility, args.num_envs)
         obs = world.reset(seed=int(self.np_world.integers(2**31)))
-        acc = NStepAccumulator(args.num_envs, args.n_step)
+        acc = NStepAccumulator(obs.batch_size, args.n_step)
         steps = 0
         t_collect = t_update = 0.0
         start_min = self.minutes()
@@ -576,7 +623,8 @@ class Trainer:
                 for _ in range(args.updates_per_step):
                     b = self._batch()
                     self.critic_update(b, args.tau)
-                    self.actor_update(b)
+                    if self.phase_updates >= args.actor_starts_updates:
+                        self.actor_update(b)
                     self.updates += 1
                     self.phase_updates += 1
             t2 = time.monotonic()
@@ -611,15 +659,25 @@ class Trainer:
         t0 = time.monotonic()
         row: dict = {"minutes": round(self.minutes(), 3), "updates": self.updates, "episodes": self.episodes,
                      "env_steps": self.env_steps}
+        cells = args.cells(args.eval_cells)
         for vis in ("visible", "invisible"):
-            summ = evaluate_teacher(self.shipped_actor, kind=args.scenario, num_humans=args.num_humans, visibility=vis,
-                                    episodes=args.eval_episodes, seed=args.eval_seed,
-                                    action_space=args.action_space)
-            row[f"success_{vis}"] = summ["success_rate"]["mean"]
-            row[f"collision_{vis}"] = summ["collision_rate"]["mean"]
-            row[f"timeout_{vis}"] = summ["timeout_rate"]["mean"]
-            row[f"time_to_goal_{vis}"] = summ["mean_time_to_goal_s"]["mean"] \
-                if isinstance(summ["mean_time_to_goal_s"], dict) else summ["mean_time_to_goal_s"]
+            per_cell = []
+            for cell in cells:
+                summ = evaluate_teacher(self.shipped_actor, kind=cell.kind, num_humans=cell.num_humans,
+                                        visibility=vis, episodes=args.eval_episodes, seed=args.eval_seed,
+                                        action_space=args.action_space)
+                per_cell.append(summ)
+                if len(cells) > 1:
+                    row[f"success_{cell.name}_{vis}"] = summ["success_rate"]["mean"]
+                    row[f"collision_{cell.name}_{vis}"] = summ["collision_rate"]["mean"]
+            # With several cells the unsuffixed columns are means over the cells.
+            row[f"success_{vis}"] = float(np.mean([m["success_rate"]["mean"] for m in per_cell]))
+            row[f"collision_{vis}"] = float(np.mean([m["collision_rate"]["mean"] for m in per_cell]))
+            row[f"timeout_{vis}"] = float(np.mean([m["timeout_rate"]["mean"] for m in per_cell]))
+            times = [m["mean_time_to_goal_s"]["mean"] if isinstance(m["mean_time_to_goal_s"], dict)
+                     else m["mean_time_to_goal_s"] for m in per_cell]
+            times = [float(t) for t in times if np.isfinite(float(t))]
+            row[f"time_to_goal_{vis}"] = float(np.mean(times)) if times else float("nan")
         row["eval_s"] = round(time.monotonic() - t0, 1)
         self._append_csv(self.out / "eval.csv", row)
         self._log_tensorboard("eval", row)
@@ -698,15 +756,17 @@ def tqdm_write(msg: str) -> None:
 
 
 def final_evaluation(actor: Actor, args: Args) -> dict:
-    """The shipped numbers: circle crossing with args.num_humans, visible and invisible, NFE 100."""
+    """The shipped numbers: each final evaluation cell (default: the training scenario), visible and
+    invisible, NFE 100."""
     out = {}
-    for vis in ("visible", "invisible"):
-        out[f"{args.scenario}_{args.num_humans}_{vis}_nfe100_ddpm"] = {
-            "episodes": args.final_eval_episodes, "seed": args.final_eval_seed,
-            **evaluate_teacher(actor, kind=args.scenario, num_humans=args.num_humans, visibility=vis,
-                               episodes=args.final_eval_episodes, seed=args.final_eval_seed, progress=True,
-                               action_space=args.action_space),
-        }
+    for cell in args.cells(args.final_eval_cells):
+        for vis in ("visible", "invisible"):
+            out[f"{cell.kind}_{cell.num_humans}_{vis}_nfe100_ddpm"] = {
+                "episodes": args.final_eval_episodes, "seed": args.final_eval_seed,
+                **evaluate_teacher(actor, kind=cell.kind, num_humans=cell.num_humans, visibility=vis,
+                                   episodes=args.final_eval_episodes, seed=args.final_eval_seed, progress=True,
+                                   action_space=args.action_space),
+            }
     return out
 
 
@@ -734,6 +794,7 @@ def main(argv: list[str]) -> None:
         trainer.write_metrics(force=True)
         trainer.save_resume()
     if trainer.phase == "online":
+        orca_reference(args, trainer.out / "eval_orca.csv")
         trainer.periodic_eval()
         trainer.train_online(pbar)
         trainer.periodic_eval()
@@ -745,6 +806,26 @@ def main(argv: list[str]) -> None:
     plot_learning_curve(trainer.out / "eval.csv", trainer.out / "learning_curve.png")
     if args.ship:
         ship(trainer, args)
+
+
+def orca_reference(args: Args, path: Path) -> None:
+    """ORCA's success on the periodic evaluation's cells and seeds (once per run folder), for comparison."""
+    from policies.base import make_policy
+    from twin.eval.runner import evaluate
+
+    if path.is_file():
+        return
+    rows = []
+    for cell in args.cells(args.eval_cells):
+        for vis in ("visible", "invisible"):
+            summ = evaluate(make_policy("orca"), eval_config(cell.kind, cell.num_humans, vis, min(args.eval_episodes, 100)),
+                            episodes=args.eval_episodes, seed=args.eval_seed, progress=False).summary
+            rows.append({"cell": cell.name, "visibility": vis, "episodes": args.eval_episodes, "seed": args.eval_seed,
+                         "success": summ["success_rate"]["mean"], "collision": summ["collision_rate"]["mean"]})
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
 
 
 def plot_learning_curve(eval_csv: Path, png: Path) -> None:
