@@ -16,13 +16,15 @@ from pathlib import Path
 
 import numpy as np
 
+from twin.constants import CROWD_STEP_S
 from twin.crowd.humans import preferred_velocity
 from twin.crowd.kinematic import KinematicWorld, WorldConfig
 from twin.crowd.orca import compute_velocities
 from twin.crowd.scenarios import ScenarioConfig, sample_scenario
 from twin.eval.runner import machine_info
 
-KW = dict(time_step=0.25, neighbor_dist=10.0, max_neighbors=10, time_horizon=5.0)
+DT = CROWD_STEP_S
+KW = dict(time_step=DT, neighbor_dist=10.0, max_neighbors=10, time_horizon=5.0)
 
 
 def median_time(fn, repeats: int, inner: int) -> float:
@@ -93,7 +95,7 @@ def bench_orca(n, repeats, native_exe=None):
     t_batch = median_time(lambda: compute_velocities(*batch, **KW), repeats, 5) / 256
 
     sim = pyrvo.RVOSimulator()
-    sim.set_time_step(0.25)
+    sim.set_time_step(DT)
     for i in range(n):
         sim.add_agent(tuple(single[0][i]), 10.0, 10, 5.0, 5.0, 0.31, 1.0, tuple(single[1][i]))
         sim.set_agent_pref_velocity(i, tuple(single[2][i]))
@@ -140,7 +142,7 @@ class CrowdNavStyleEnv:
         sim = self.sims[i]
         if sim is None:
             sim = self.pyrvo.RVOSimulator()
-            sim.set_time_step(0.25)
+            sim.set_time_step(DT)
             sim.add_agent((h[0], h[1]), 10.0, 10, 5.0, 5.0, 0.31, 1.0, (h[2], h[3]))
             for o in others:
                 sim.add_agent((o[0], o[1]), 10.0, 10, 5.0, 5.0, 0.31, 1.0, (o[2], o[3]))
@@ -167,20 +169,20 @@ class CrowdNavStyleEnv:
         for h in self.humans:
             px, py = h[0] - r[0], h[1] - r[1]
             vx, vy = h[2] - ax, h[3] - ay
-            ex, ey = px + vx * 0.25, py + vy * 0.25
+            ex, ey = px + vx * DT, py + vy * DT
             sx, sy = ex - px, ey - py
             u = 0.0 if sx == sy == 0 else max(0.0, min(1.0, -(px * sx + py * sy) / (sx * sx + sy * sy)))
             cx, cy = px + u * sx, py + u * sy
             dmin = min(dmin, (cx * cx + cy * cy) ** 0.5 - 0.6)
-        ex, ey = r[0] + ax * 0.25, r[1] + ay * 0.25
+        ex, ey = r[0] + ax * DT, r[1] + ay * DT
         reached = ((ex - r[4]) ** 2 + (ey - r[5]) ** 2) ** 0.5 < 0.3
         done = self.time >= 24 or dmin < 0 or reached
         r[0], r[1], r[2], r[3] = ex, ey, ax, ay
         for h, (vx, vy) in zip(self.humans, actions, strict=True):
-            h[0] += vx * 0.25
-            h[1] += vy * 0.25
+            h[0] += vx * DT
+            h[1] += vy * DT
             h[2], h[3] = vx, vy
-        self.time += 0.25
+        self.time += DT
         if done:
             self.reset()
 

@@ -26,10 +26,8 @@ from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from policies.checkpoint import read_metadata  # noqa: E402
-from policies.teacher.policy import DEFAULT_CHECKPOINT, load_teacher  # noqa: E402
+from policies.checkpoint import read_metadata
+from policies.teacher.policy import DEFAULT_CHECKPOINT, load_teacher
 
 OUT = Path(__file__).resolve().parent.parent / "results" / "teacher"
 FIG2_SCENES = (("circle", 20), ("square", 30))

@@ -21,21 +21,19 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from policies.action_space import project  # noqa: E402
-from policies.checkpoint import load_checkpoint, unpack  # noqa: E402
-from policies.nets import state_tensors  # noqa: E402
-from policies.teacher.model import TeacherConfig, TwinCritic  # noqa: E402
-from policies.teacher.policy import load_teacher  # noqa: E402
-from twin.crowd.kinematic import KinematicWorld, WorldConfig  # noqa: E402
-from twin.crowd.scenarios import ScenarioConfig  # noqa: E402
+from policies.action_space import project
+from policies.checkpoint import load_checkpoint, unpack
+from policies.nets import state_tensors
+from policies.teacher.model import TeacherConfig, TwinCritic
+from policies.teacher.policy import load_teacher
+from twin.constants import CROWD_STEP_S
+from twin.crowd.kinematic import KinematicWorld, WorldConfig
+from twin.crowd.scenarios import ScenarioConfig
 
 EPISODES = 64
 STEPS = 60
@@ -96,7 +94,7 @@ def main() -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
-    t = np.arange(STEPS) * 0.25
+    t = np.arange(STEPS) * CROWD_STEP_S
     for ax, key, label in ((axes[0], "heading_deg", "action heading from the goal direction (deg)"),
                            (axes[1], "speed", "action speed / v_pref")):
         lo, med, hi = np.quantile(trace[key], [0.1, 0.5, 0.9], axis=1)
