@@ -103,6 +103,104 @@ def drive_cmd(
     console.print_json(data=summary)
 
 
+@app.command("tune-gains")
+def tune_gains_cmd(
+    out: Path = typer.Option(..., help="Gains file to write (JSON). The shipped file only with --overwrite-shipped."),
+    trials: int = typer.Option(200, min=1, help="Finished trials the study should hold (a resumed study counts its "
+                               "own)."),
+    start: Path | None = typer.Option(None, help="Gains file to start from (trial 0); default: the shipped gains."),
+    start_gains: str | None = typer.Option(None, help="Starting gains 'kp,ki,kff' instead of a file."),
+    storage: Path | None = typer.Option(None, help="Optuna SQLite file (resumable); default: OUT with .optuna.db."),
+    study_name: str = typer.Option("wheel_gains", help="Study name inside the storage."),
+    seed: int = typer.Option(0, help="Seeds the sampler, the encoder noise and the crowd episode."),
+    wheels: str = typer.Option("rollers", help="Wheel model: 'rollers' or 'fast'."),
+    rollers: int = typer.Option(10, help="Rollers per wheel (8-20) for the rollers model."),
+    design: list[str] = typer.Option([], help="Rover design override KEY=VALUE (e.g. chassis_mass_kg=20), repeatable."),
+    humans: int = typer.Option(5, min=0, max=20, help="Pedestrians in the scored crowd episode."),
+    timeout: float | None = typer.Option(None, min=1.0, help="Stop the search after this many seconds."),
+    plot: Path | None = typer.Option(None, help="Before/after PNG; default: OUT with .png."),
+    report: Path | None = typer.Option(None, help="JSON report; default: OUT with .report.json."),
+    overwrite_shipped: bool = typer.Option(False, help="Allow OUT to be the shipped "
+                                           "assets/rover/controller_gains.json."),
+    progress: bool = typer.Option(True, help="Show a progress bar."),
+) -> None:
+    """Tune the wheel PI gains with Optuna on step responses, a figure-eight and a crowd episode."""
+    import sys
+
+    from twin.rover.controller import GAINS_FILE, WheelGains, load_gains
+    from twin.rover.tuning import TuningConfig, check_start_in_space, tune, with_design, write_outputs
+
+    try:
+        import optuna  # noqa: F401
+    except ImportError as exc:
+        raise typer.BadParameter("optuna is not installed: pip install 'crowdtwin[tune]'") from exc
+    if out.resolve() == GAINS_FILE.resolve() and not overwrite_shipped:
+        raise typer.BadParameter(f"{out} is the shipped gains file; pass --overwrite-shipped to replace it",
+                                 param_hint="--out")
+    plot = out.with_suffix(".png") if plot is None else plot
+    report = out.with_suffix(".report.json") if report is None else report
+    storage = out.with_suffix(".optuna.db") if storage is None else storage
+    for path, hint in ((out, "--out"), (plot, "--plot"), (report, "--report"), (storage, "--storage")):
+        _check_writable(path, hint)
+    try:
+        overrides = {}
+        for item in design:
+            key, sep, value = item.partition("=")
+            if not sep:
+                raise ValueError(f"--design takes KEY=VALUE, got {item!r}")
+            overrides[key.strip()] = float(value)
+        config = TuningConfig(wheels=wheels, num_rollers=rollers, seed=seed, episode_humans=humans,
+                              design=with_design(TuningConfig().design, overrides))
+        if start_gains is not None:
+            kp, ki, kff = (float(v) for v in start_gains.split(","))
+            begin = WheelGains(kp_nm_s_per_rad=kp, ki_nm_per_rad=ki, kff_nm_s_per_rad=kff)
+        else:
+            begin = load_gains(start or GAINS_FILE)
+        check_start_in_space(config, begin)
+    except (ValueError, TypeError, OSError, KeyError) as exc:
+        raise typer.BadParameter(str(exc)) from exc
+    url = f"sqlite:///{storage.resolve()}"
+    try:
+        result = tune(config, begin, trials=trials, storage=url, study_name=study_name, timeout_s=timeout,
+                      progress=progress)
+    except ValueError as exc:  # a stored study of another configuration
+        raise typer.BadParameter(str(exc), param_hint="--storage") from exc
+    reference = load_gains(GAINS_FILE) if GAINS_FILE.exists() else None
+    payload = write_outputs(result, config, out, report, plot, reference, " ".join(["twin", *sys.argv[1:]]),
+                            url, study_name)
+    table = Table(title=f"gains: trial {result.selected_trial} of {result.trials} ({result.wall_s:.0f} s)")
+    table.add_column("criterion")
+    for name in ("start", "tuned") + (("shipped",) if reference is not None else ()):
+        table.add_column(name, justify="right")
+    rows = [payload["start"]["score"], payload["tuned"]["score"]]
+    if reference is not None:
+        rows.append(payload["reference"]["score"])
+    for key in ("tracking_error", "overshoot", "settling_time_s", "saturation_fraction", "objective"):
+        table.add_row(key, *(f"{r[key]:.4g}" for r in rows))
+    console.print(table)
+    console.print(f"kp {result.gains.kp_nm_s_per_rad:.4g}, ki {result.gains.ki_nm_per_rad:.4g}, "
+                  f"kff {result.gains.kff_nm_s_per_rad:.4g}; wrote {out}, {report}, {plot}")
+
+
+def _check_writable(path: Path, hint: str) -> None:
+    """A one-line error before any work when `path` cannot be written (its folder is created if missing)."""
+    import os
+    import tempfile
+
+    path = Path(path)
+    if path.is_dir():
+        raise typer.BadParameter(f"{path} is a folder, not a file", param_hint=hint)
+    # Probe by writing: permission bits say little to root, and some folders (/proc) refuse files anyway.
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path.parent, prefix=".probe_"):
+            pass
+        if path.exists() and not os.access(path, os.W_OK):
+            raise OSError("read-only file")
+    except OSError as exc:
+        raise typer.BadParameter(f"cannot write {path}: {exc.strerror or exc}", param_hint=hint) from exc
+
+
 @app.command("policies")
 def policies_cmd() -> None:
     """List the registered policies."""
