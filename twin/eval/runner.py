@@ -1,24 +1,27 @@
-"""Fixed-seed evaluation of a policy in the kinematic world, and the files a run writes.
+"""Fixed-seed evaluation of a policy in the kinematic world, and the run folder it writes.
 
-``evaluate`` runs episodes 0..episodes-1 of ``seed`` in chunks of ``batch_size`` parallel slots
-(``autoreset=False``), so episode k is the same scene whatever the batch size. A stochastic policy
-gets ``generator=np.random.default_rng([seed, chunk_index, 1])`` for each chunk: the same seed
-gives the same result.
+``evaluate`` runs episodes 0..episodes-1 of ``seed`` (or the given ``episode_ids``) in chunks of
+``batch_size`` parallel slots (``autoreset=False``). Episode k's scene comes from its own streams, and
+a stochastic policy gets ``generator=twin.noise.EpisodeNoise(seed, ids, step)`` at every step, so
+episode k of seed s is the same rollout whatever the batch size, chunking or episode count.
+``run_in_folder`` appends each finished episode to a run folder (``twin.eval.run_folder``) and
+resumes one: a resumed run's summary.json equals an uninterrupted run's.
 """
 
 from __future__ import annotations
 
-import csv
-import json
-import platform
 import time
-from dataclasses import asdict, dataclass, replace
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from twin.crowd.kinematic import EpisodeRecord, KinematicWorld, WorldConfig
+from twin.eval.run_folder import RunFolder, open_run_folder
 from twin.eval.stats import summarize
+from twin.noise import EpisodeNoise, check_seed
+from twin.provenance import machine_info  # noqa: F401  (re-exported: scripts import it from here)
 
 
 @dataclass
@@ -39,33 +42,79 @@ def evaluate(
     batch_size: int = 256,
     progress: bool = True,
     description: str | None = None,
+    episode_ids: Sequence[int] | None = None,
+    on_records: Callable[[list[EpisodeRecord]], None] | None = None,
 ) -> EvalResult:
-    """Run `episodes` fixed-seed episodes of `policy`; returns records, summary and timings."""
+    """Run episodes 0..episodes-1 (or `episode_ids`) of `seed`; returns records (by id), summary, timings.
+
+    `on_records` receives each step's finished episodes as they finish (a run folder's journal).
+    """
+    seed = check_seed(seed)
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    todo = np.arange(episodes, dtype=np.int64) if episode_ids is None else np.asarray(episode_ids, dtype=np.int64)
     records: list[EpisodeRecord] = []
     act_times: list[float] = []
     t0 = time.perf_counter()
     prog = _progress(progress)
     with prog:
-        task = prog.add_task(description or f"{policy.name} {world_config.scenario.kind}", total=episodes)
-        for chunk, start in enumerate(range(0, episodes, batch_size)):
-            ids = np.arange(start, min(start + batch_size, episodes))
+        task = prog.add_task(description or f"{policy.name} {world_config.scenario.kind}", total=len(todo))
+        for start in range(0, len(todo), batch_size):
+            ids = todo[start:start + batch_size]
             world = KinematicWorld(replace(world_config, num_envs=len(ids), autoreset=False))
             obs = world.reset(seed=seed, episode_ids=ids)
-            gen = np.random.default_rng([seed, chunk, 1])
+            step = 0
             while not world.all_done:
+                noise = EpisodeNoise(seed, ids, step)
                 ta = time.perf_counter()
-                action = policy.act(obs, generator=gen)
+                action = policy.act(obs, generator=noise)
                 act_times.append(time.perf_counter() - ta)
                 obs, _, _, _, info = world.step(action)
-                records.extend(info["episodes"])
-                prog.update(task, advance=len(info["episodes"]))
+                step += 1
+                finished = info["episodes"]
+                if finished:
+                    records.extend(finished)
+                    if on_records is not None:
+                        on_records(list(finished))
+                    prog.update(task, advance=len(finished))
     records.sort(key=lambda r: r.episode_id)
     return EvalResult(records=records, summary=summarize(records), act_times_s=act_times,
                       wall_s=time.perf_counter() - t0)
+
+
+def run_in_folder(
+    policy, world_config: WorldConfig, folder: RunFolder, *, episodes: int, seed: int, batch_size: int = 256,
+    progress: bool = True, description: str | None = None,
+) -> EvalResult:
+    """Evaluate the episodes `folder` lacks, appending each as it finishes; then write csv and summary.
+
+    A KeyboardInterrupt leaves every finished episode in the folder's journal (the same call resumes).
+    The returned result holds every episode (loaded and new); timings cover this call only.
+    """
+    todo = [k for k in range(episodes) if k not in folder.done]
+    done_before = len(folder.done)
+    result = evaluate(policy, world_config, episodes=episodes, seed=seed, batch_size=batch_size,
+                      progress=progress, description=description, episode_ids=todo,
+                      on_records=lambda recs: folder.append(recs)) if todo else None
+    records = [EpisodeRecord(**r) for r in folder.sorted_records()]
+    if [r.episode_id for r in records] != list(range(episodes)):
+        raise RuntimeError(f"run folder {folder.path} holds episodes other than 0..{episodes - 1}")
+    summary = summarize(records)
+    act = np.asarray(result.act_times_s if result else [])
+    provenance = {
+        "machine": machine_info(),
+        "timing": {
+            "wall_s": result.wall_s if result else 0.0,
+            "episodes_run": len(todo), "episodes_resumed": done_before,
+            "act_calls": int(act.size),
+            "act_median_ms_per_call": float(np.median(act) * 1e3) if act.size else None,
+            "act_max_ms_per_call": float(act.max() * 1e3) if act.size else None,
+        },
+    }
+    folder.finish(summary, provenance=provenance)
+    return EvalResult(records=records, summary=summary, act_times_s=list(act), wall_s=result.wall_s if result else 0.0)
 
 
 def _progress(enabled: bool):
@@ -75,60 +124,11 @@ def _progress(enabled: bool):
                     disable=not enabled, transient=False)
 
 
-def machine_info() -> dict:
-    """Where a number was measured: CPU, cores, Python and key package versions."""
-    import importlib.metadata as md
-    import os
-
-    versions = {}
-    for pkg in ("numpy", "numba", "scipy", "torch", "mujoco", "dm-control"):
-        try:
-            versions[pkg] = md.version(pkg)
-        except md.PackageNotFoundError:
-            pass
-    cpu = platform.processor()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
-            "platform": platform.platform(), "packages": versions,
-            "load_average_1min": os.getloadavg()[0]}
-
-
-def write_run(out_dir: Path, result: EvalResult, config: dict) -> Path:
-    """Write summary.json (summary + resolved config + machine) and episodes.csv to `out_dir`."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+def write_run(out_dir: Path, result: EvalResult, config: dict, *, overwrite: bool = False) -> Path:
+    """Write a finished result as a run folder (config, journal, csv, summary last); returns summary.json."""
+    folder = open_run_folder(out_dir, config, overwrite=overwrite)
+    folder.append(result.records)
     act = np.asarray(result.act_times_s)
-    summary = dict(result.summary)
-    summary["config"] = config
-    summary["timing"] = {
-        "wall_s": result.wall_s,
-        "act_calls": int(act.size),
-        "act_median_ms_per_call": float(np.median(act) * 1e3) if act.size else float("nan"),
-        "act_max_ms_per_call": float(act.max() * 1e3) if act.size else float("nan"),
-    }
-    summary["machine"] = machine_info()
-    # Write to a temporary name first so an interrupted run never leaves a half-written summary.
-    tmp = out_dir / "summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=2, default=_json_default))
-    tmp.replace(out_dir / "summary.json")
-    with open(out_dir / "episodes.csv", "w", newline="") as f:
-        fields = list(asdict(result.records[0]).keys()) if result.records else []
-        writer = csv.DictWriter(f, fieldnames=fields)
-        writer.writeheader()
-        for r in result.records:
-            writer.writerow(asdict(r))
-    return out_dir / "summary.json"
-
-
-def _json_default(obj):
-    if isinstance(obj, (np.floating, np.integer)):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(f"not JSON serialisable: {type(obj)}")
+    return folder.finish(result.summary, provenance={"machine": machine_info(), "timing": {
+        "wall_s": result.wall_s, "act_calls": int(act.size),
+        "act_median_ms_per_call": float(np.median(act) * 1e3) if act.size else None}})
