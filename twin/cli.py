@@ -21,30 +21,59 @@ def eval_cmd(
     humans: int = typer.Option(5, min=0, help="Number of humans."),
     invisible: bool = typer.Option(False, "--invisible/--visible", help="Robot invisible to the humans."),
     episodes: int = typer.Option(500, min=1, help="Number of fixed-seed test episodes."),
-    seed: int = typer.Option(0, help="Base seed: episode k uses default_rng([seed, k])."),
-    out: Path | None = typer.Option(None, help="Write summary.json and episodes.csv here."),
+    seed: int = typer.Option(0, help="Seed in [0, 2**63): episode k's scene, visibility and policy noise come from "
+                             "SplitMix64 streams keyed by (seed, k) (noise also by step), whatever the batching."),
+    out: Path | None = typer.Option(None, help="Run folder: config.json, episodes.jsonl (as episodes finish), "
+                                    "episodes.csv and summary.json (last)."),
+    overwrite: bool = typer.Option(False, help="Replace the results already in --out."),
+    resume: bool = typer.Option(False, help="Continue the interrupted run in --out (same config): run only the "
+                                "missing episodes."),
     nfe: int | None = typer.Option(None, min=1, help="Function evaluations per action (learned policies)."),
     sampler: str | None = typer.Option(None, help="Diffusion sampler of the teacher: 'ddpm' or 'ddim' (ODE)."),
     checkpoint: Path | None = typer.Option(None, help="Weights stem (.safetensors/.json) instead of the shipped ones."),
-    batch_size: int = typer.Option(256, min=1, help="Episodes simulated in parallel."),
+    batch_size: int = typer.Option(256, min=1, help="Episodes simulated in parallel (does not change results)."),
     circle_radius: float = typer.Option(4.0, help="Circle crossing radius, m."),
     square_width: float = typer.Option(20.0, help="Square crossing side, m."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Evaluate a policy on fixed seeds; print means with 95% intervals, optionally save them."""
+    import math
     from dataclasses import replace
 
     from policies.base import make_policy
     from twin.crowd.kinematic import WorldConfig
     from twin.crowd.scenarios import CrowdPlacementError, ScenarioConfig
-    from twin.eval.runner import evaluate, write_run
+    from twin.eval.run_folder import RunFolderError, check_run_folder, open_run_folder
+    from twin.eval.runner import evaluate, run_in_folder
+    from twin.noise import check_seed
 
+    # Every check before any work: arguments, then the output folder, then the policy.
     if world != "kinematic":
         raise typer.BadParameter(f"unknown world {world!r}; available: kinematic", param_hint="--world")
     if scenario not in ("circle", "square"):
         raise typer.BadParameter(f"scenario must be 'circle' or 'square', got {scenario!r}", param_hint="--scenario")
+    try:
+        check_seed(seed)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--seed") from exc
+    for value, hint in ((circle_radius, "--circle-radius"), (square_width, "--square-width")):
+        if not (math.isfinite(value) and value > 0):
+            raise typer.BadParameter(f"must be a finite length > 0 m, got {value}", param_hint=hint)
+    if out is None and (overwrite or resume):
+        raise typer.BadParameter("--overwrite and --resume need --out", param_hint="--out")
+    if out is not None:
+        try:
+            check_run_folder(out)
+            if overwrite and resume:
+                raise RunFolderError("choose --resume (continue the run) or --overwrite (start again), not both")
+        except RunFolderError as exc:
+            raise typer.BadParameter(str(exc), param_hint="--out") from exc
     options = {k: v for k, v in (("nfe", nfe), ("sampler", sampler), ("checkpoint", checkpoint)) if v is not None}
     try:
+        if (nfe is not None or sampler is not None) and not _uses_function_evaluations(policy, options):
+            given = [n for n, v in (("--nfe", nfe), ("--sampler", sampler)) if v is not None]
+            raise ValueError(f"{' and '.join(given)} {'does' if len(given) == 1 else 'do'} not apply to "
+                             f"{policy!r}: it is analytic (no function evaluations, nothing sampled)")
         pol = make_policy(policy, **options)
         cfg = WorldConfig(
             scenario=ScenarioConfig(kind=scenario, num_humans=humans, circle_radius_m=circle_radius,
@@ -53,21 +82,47 @@ def eval_cmd(
         )
     except (ValueError, TypeError, OSError) as exc:  # bad options or config, missing or damaged checkpoint
         raise typer.BadParameter(str(exc)) from exc
-    try:
-        result = evaluate(pol, cfg, episodes=episodes, seed=seed, batch_size=batch_size, progress=progress)
-    except CrowdPlacementError as exc:
-        raise typer.BadParameter(str(exc), param_hint="--humans") from exc
     resolved = {
         "world": world, "policy": policy,
         "policy_options": {k: str(v) if isinstance(v, Path) else v for k, v in options.items()},
-        "nfe": getattr(pol, "nfe", None),
+        "nfe": getattr(pol, "nfe", None), "sampler": getattr(pol, "sampler", None),
+        "weights_sha256": getattr(pol, "metadata", {}).get("weights_sha256"),
         "episodes": episodes, "seed": seed, "world_config": replace(cfg, num_envs=1).to_dict(),
     }
+    folder = None
+    if out is not None:
+        try:
+            folder = open_run_folder(out, resolved, overwrite=overwrite, resume=resume)
+        except RunFolderError as exc:
+            raise typer.BadParameter(str(exc), param_hint="--out") from exc
+    try:
+        if folder is None:
+            result = evaluate(pol, cfg, episodes=episodes, seed=seed, batch_size=batch_size, progress=progress)
+        else:
+            with folder:
+                result = run_in_folder(pol, cfg, folder, episodes=episodes, seed=seed, batch_size=batch_size,
+                                       progress=progress)
+    except CrowdPlacementError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--humans") from exc
+    except KeyboardInterrupt:
+        if folder is None:
+            console.print("interrupted: nothing saved (no --out)")
+        else:
+            console.print(f"interrupted: {len(folder.done)} of {episodes} episodes are saved in {out}; "
+                          "the same command with --resume continues")
+        raise typer.Exit(130) from None
     _print_summary(result.summary, title=f"{policy} | {scenario} {humans} humans | "
                    f"{'invisible' if invisible else 'visible'} | {episodes} episodes, seed {seed}")
-    if out is not None:
-        path = write_run(out, result, resolved)
-        console.print(f"wrote {path} and {path.parent / 'episodes.csv'}")
+    if folder is not None:
+        console.print(f"wrote {folder.path / 'summary.json'} and {folder.table_path}")
+
+
+def _uses_function_evaluations(policy: str, options: dict) -> bool:
+    """Whether `policy` has an NFE (analytic policies report nfe 0 when built without options)."""
+    from policies.base import make_policy
+
+    base = {k: v for k, v in options.items() if k == "checkpoint"}
+    return bool(getattr(make_policy(policy, **base), "nfe", 0))
 
 
 def _print_summary(summary: dict, title: str) -> None:
@@ -93,8 +148,23 @@ def drive_cmd(
     video: Path | None = typer.Option(None, help="Write an offscreen MP4 here (MUJOCO_GL=egl or osmesa)."),
 ) -> None:
     """Drive the MuJoCo twin rover to its goal through an ORCA crowd (go-to-goal, no avoidance)."""
-    from twin.world.demo import run_drive
+    from twin.noise import check_seed
+    from twin.paths import OutputPathError, check_output_file, check_video_backend
 
+    try:
+        check_seed(seed)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--seed") from exc
+    if video is not None:  # before the simulation, not after it
+        try:
+            check_output_file(video, suffixes=(".mp4",))
+            check_video_backend()
+        except OutputPathError as exc:
+            raise typer.BadParameter(str(exc), param_hint="--video") from exc
+    try:
+        from twin.world.demo import run_drive
+    except RuntimeError as exc:  # mujoco refuses to import with an invalid MUJOCO_GL
+        raise typer.BadParameter(f"{exc}; use MUJOCO_GL=egl or MUJOCO_GL=osmesa, or unset it") from exc
     try:
         summary = run_drive(wheels=wheels, humans=humans, scenario=scenario, seconds=seconds, seed=seed,
                             invisible=invisible, video=video)
