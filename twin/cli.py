@@ -271,6 +271,143 @@ def _check_writable(path: Path, hint: str) -> None:
         raise typer.BadParameter(f"cannot write {path}: {exc.strerror or exc}", param_hint=hint) from exc
 
 
+@app.command("validate")
+def validate_cmd(
+    policy: str = typer.Option("teacher_qsm", help="Registered policy name (see `twin policies`)."),
+    scenario: str = typer.Option("circle", help="'circle' or 'square' crossing."),
+    humans: int = typer.Option(5, min=0, help="Number of ORCA pedestrians."),
+    episodes: int = typer.Option(50, min=1, help="Fixed-seed episodes (episode k is the kinematic world's k)."),
+    seed: int = typer.Option(0, help="Seed in [0, 2**63): scenes, visibility, policy noise and latency draws "
+                             "are keyed by (seed, episode[, step])."),
+    invisible: bool = typer.Option(False, "--invisible/--visible", help="Robot invisible to the pedestrians."),
+    perception: str = typer.Option("ground-truth", help="NavState source: 'lidar' (scan -> detection -> tracking) "
+                                   "or 'ground-truth'."),
+    wheels: str = typer.Option("rollers", help="'rollers' (10 passive rollers per wheel) or 'fast' (capsules)."),
+    device_profile: str = typer.Option("jetson-agx-orin", help="Action latency: 'jetson-agx-orin' (the paper's "
+                                       "robot computer), 'zero', or 'live' (this machine's measured time)."),
+    out: Path | None = typer.Option(None, help="Run folder: config.json, episodes.jsonl (as episodes finish), "
+                                    "episodes.csv, provenance.json and summary.json (last)."),
+    overwrite: bool = typer.Option(False, help="Replace the results already in --out."),
+    resume: bool = typer.Option(False, help="Continue the interrupted run in --out (same config)."),
+    nfe: int | None = typer.Option(None, min=1, help="Function evaluations per action (learned policies)."),
+    sampler: str | None = typer.Option(None, help="Diffusion sampler of the teacher: 'ddpm' or 'ddim' (ODE)."),
+    checkpoint: Path | None = typer.Option(None, help="Weights stem (.safetensors/.json) instead of the shipped ones."),
+    progress: bool = typer.Option(True, help="Show a progress bar."),
+) -> None:
+    """Validate a policy in the MuJoCo twin's closed loop (perception, latency, wheels, physics)."""
+    from policies.base import make_policy
+    from twin.crowd.scenarios import CrowdPlacementError, ScenarioConfig
+    from twin.eval.run_folder import RunFolderError, check_run_folder, open_run_folder
+    from twin.latency import PROFILES, LatencyModel
+    from twin.loop import LoopConfig, check_scenes, make_estimator, validate
+    from twin.noise import check_seed
+    from twin.provenance import machine_info
+
+    for value, allowed, hint in ((scenario, ("circle", "square"), "--scenario"),
+                                 (perception, ("ground-truth", "lidar"), "--perception"),
+                                 (wheels, ("rollers", "fast"), "--wheels")):
+        if value not in allowed:
+            raise typer.BadParameter(f"{value!r} is not one of {', '.join(allowed)}", param_hint=hint)
+    try:
+        latency = LatencyModel.parse(device_profile)
+    except ValueError as exc:
+        raise typer.BadParameter(f"{exc} (profiles: {', '.join(PROFILES)}, fixed as fixed:SECONDS)",
+                                 param_hint="--device-profile") from exc
+    try:
+        check_seed(seed)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--seed") from exc
+    if out is None and (overwrite or resume):
+        raise typer.BadParameter("--overwrite and --resume need --out", param_hint="--out")
+    if out is not None:
+        try:
+            check_run_folder(out)
+            if overwrite and resume:
+                raise RunFolderError("choose --resume (continue the run) or --overwrite (start again), not both")
+        except RunFolderError as exc:
+            raise typer.BadParameter(str(exc), param_hint="--out") from exc
+    options = {k: v for k, v in (("nfe", nfe), ("sampler", sampler), ("checkpoint", checkpoint)) if v is not None}
+    try:
+        pol = make_policy(policy, **options)
+        if (nfe is not None or sampler is not None) and not _uses_function_evaluations(policy, options):
+            raise ValueError(f"--nfe/--sampler do not apply to {policy!r}: it is analytic (no function evaluations)")
+        cfg = LoopConfig(scenario=ScenarioConfig(kind=scenario, num_humans=humans), robot_visible=not invisible,
+                         wheels=wheels, perception=perception, latency=latency)
+        make_estimator(cfg)
+    except (ValueError, TypeError, OSError) as exc:  # bad options, missing or damaged checkpoint
+        raise typer.BadParameter(str(exc)) from exc
+    import sys
+
+    if "torch" in sys.modules:  # the loop runs one action at a time: threads only add contention
+        sys.modules["torch"].set_num_threads(1)
+    try:
+        check_scenes(cfg, seed, range(episodes))
+    except CrowdPlacementError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--humans") from exc
+    resolved = {
+        "command": "validate", "policy": policy,
+        "policy_options": {k: str(v) if isinstance(v, Path) else v for k, v in options.items()},
+        "nfe": getattr(pol, "nfe", None), "sampler": getattr(pol, "sampler", None),
+        "weights_sha256": getattr(pol, "metadata", {}).get("weights_sha256"),
+        "episodes": episodes, "seed": seed, "loop_config": cfg.to_dict(),
+    }
+    folder = None
+    if out is not None:
+        try:
+            folder = open_run_folder(out, resolved, overwrite=overwrite, resume=resume)
+        except RunFolderError as exc:
+            raise typer.BadParameter(str(exc), param_hint="--out") from exc
+    try:
+        if folder is None:
+            result = validate(pol, cfg, episodes=episodes, seed=seed, progress=progress)
+        else:
+            with folder:
+                result = validate(pol, cfg, episodes=episodes, seed=seed, progress=progress, folder=folder)
+                timers = result.timers.as_dict()
+                folder.finish(result.summary, provenance={
+                    "machine": machine_info(), "episodes_run": result.episodes_run,
+                    "episodes_resumed": episodes - result.episodes_run, "timing": timers,
+                    "real_time_factor": timers["sim_s"] / max(timers["total_s"], 1e-9)})
+    except KeyboardInterrupt:
+        if folder is None:
+            console.print("interrupted: nothing saved (no --out)")
+        else:
+            console.print(f"interrupted: {len(folder.done)} of {episodes} episodes are saved in {out}; "
+                          "the same command with --resume continues")
+        raise typer.Exit(130) from None
+    _print_validation(result.summary, title=f"{policy} | twin {wheels} | {perception} | {device_profile} latency | "
+                      f"{scenario} {humans} humans | {'invisible' if invisible else 'visible'} | "
+                      f"{episodes} episodes, seed {seed}")
+    if folder is not None:
+        console.print(f"wrote {folder.path / 'summary.json'} and {folder.table_path}")
+
+
+def _print_validation(summary: dict, title: str) -> None:
+    table = Table(title=title)
+    table.add_column("metric")
+    table.add_column("mean", justify="right")
+    table.add_column("95% interval", justify="right")
+    rows = [("success", "success_rate"), ("collision", "collision_rate"), ("timeout", "timeout_rate"),
+            ("time to goal, s", "mean_time_to_goal_s"), ("return", "mean_return"),
+            ("minimum distance, m", "min_distance_m"), ("personal space < 0.5 m, share of steps",
+                                                        "personal_space_share"),
+            ("discomfort < 0.2 m, share of steps", "discomfort_frequency"), ("path length, m", "path_length_m"),
+            ("jerk RMS, m/s^3", "jerk_rms_m_s3"), ("velocity tracking RMSE, m/s", "velocity_tracking_rmse_m_s"),
+            ("action latency mean, s", "latency_mean_s"), ("deadline misses, share of actions", "deadline_miss_rate")]
+    rows += [(f"perception: {k}", ("perception", k)) for k in summary.get("perception", {})]
+    for label, key in rows:
+        s = summary[key[0]][key[1]] if isinstance(key, tuple) else summary[key]
+        table.add_row(label, f"{s['mean']:.3f}", f"[{s['ci95'][0]:.3f}, {s['ci95'][1]:.3f}]")
+    table.add_row("action latency p99 / max, s", f"{summary['latency_p99_s']:.3f} / {summary['latency_max_s']:.3f}",
+                  "")
+    table.add_row("deadline misses / skipped policy steps",
+                  f"{summary['deadline_misses']} / {summary['skipped_policy_steps']}", f"of {summary['actions']} "
+                  f"actions, deadline {summary['deadline_s']:g} s")
+    if summary.get("physics_failures"):
+        table.add_row("physics failures", str(summary["physics_failures"]), "")
+    console.print(table)
+
+
 @app.command("policies")
 def policies_cmd() -> None:
     """List the registered policies."""

@@ -35,6 +35,9 @@ Profiles
     the few-thousand-parameter network does); analytic policies (nfe 0) are charged nothing.
 ``live``
     The wall-clock of the ``act`` call on this machine, as measured (not reproducible).
+``fixed``
+    The same latency ``fixed_s`` for every action (what-if studies: "a 0.3 s computer"); on the
+    command line ``fixed:0.3``.
 """
 
 from __future__ import annotations
@@ -56,7 +59,7 @@ HOST_TIME_PER_EVAL_S = 0.0745e-3
 #: Random stream of the latency draws (see LatencyModel.draw).
 STREAM_LATENCY = 7
 
-PROFILES = ("zero", "jetson-agx-orin", "live")
+PROFILES = ("zero", "jetson-agx-orin", "live", "fixed")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -131,13 +134,33 @@ def host_scale(profile: DeviceProfile) -> float:
 
 @dataclass(frozen=True, kw_only=True)
 class LatencyModel:
-    """Latency of each action: ``profile`` is 'zero', 'live' or a device profile name (PROFILES)."""
+    """Latency of each action: ``profile`` is 'zero', 'live', 'fixed' (``fixed_s``) or a device profile (PROFILES)."""
 
     profile: str = "zero"
+    #: The latency of every action with profile 'fixed', s.
+    fixed_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.profile not in PROFILES:
             raise ValueError(f"LatencyModel.profile must be one of {', '.join(PROFILES)}, got {self.profile!r}")
+        if not (isinstance(self.fixed_s, (int, float)) and math.isfinite(self.fixed_s) and self.fixed_s >= 0):
+            raise ValueError(f"LatencyModel.fixed_s must be a finite number of seconds >= 0, got {self.fixed_s!r}")
+        if self.fixed_s and self.profile != "fixed":
+            raise ValueError(f"LatencyModel.fixed_s={self.fixed_s} needs profile 'fixed', got {self.profile!r}")
+
+    @classmethod
+    def parse(cls, text: str) -> LatencyModel:
+        """'zero', 'live', 'jetson-agx-orin' or 'fixed:SECONDS' (the command line's --device-profile)."""
+        name, _, value = text.partition(":")
+        if name == "fixed":
+            try:
+                seconds = float(value)
+            except ValueError:
+                raise ValueError(f"device profile 'fixed:SECONDS' needs a number of seconds, got {text!r}") from None
+            return cls(profile="fixed", fixed_s=seconds)
+        if value:
+            raise ValueError(f"device profile {text!r}: only 'fixed' takes a value (fixed:SECONDS)")
+        return cls(profile=name)
 
     @property
     def reproducible(self) -> bool:
@@ -157,6 +180,8 @@ class LatencyModel:
             return 0.0
         if self.profile == "live":
             return float(measured_s)
+        if self.profile == "fixed":
+            return float(self.fixed_s)
         rng = np.random.default_rng([STREAM_LATENCY, int(seed) % 2**64, int(episode), int(step)])
         return self.device().sample(int(nfe), rng)
 

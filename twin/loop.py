@@ -339,8 +339,6 @@ class TwinEpisodeRecord(EpisodeRecord):
     physics_failure: str
     #: Perception metrics of the episode ({} with ground truth).
     perception_metrics: dict
-    #: Wall-clock of the episode, s (not part of the summary).
-    wall_s: float
 
     @property
     def latency_mean_s(self) -> float:
@@ -558,10 +556,10 @@ def run_episode(
         latencies_s=tuple(float(x) for x in latencies), deadline_misses=misses, skipped_policy_steps=skipped,
         contact_time_s=contact_ticks * config.perception_period_s,
         odometry_error_m=float(np.linalg.norm(out.odometry_pose_world[:2] - truth.robot_pose_world[:2])),
-        physics_failure=failure, perception_metrics=est.metrics(), wall_s=time.perf_counter() - t_wall,
+        physics_failure=failure, perception_metrics=est.metrics(),
     )
     if timers is not None:
-        timers.total += record.wall_s
+        timers.total += time.perf_counter() - t_wall
         timers.sim_s += truth.time_s
     _dispatch(observers, "on_episode_end", record)
     return record
@@ -576,3 +574,98 @@ def make_world(config: LoopConfig):
 
 def with_humans(config: LoopConfig, humans: int) -> LoopConfig:
     return replace(config, scenario=replace(config.scenario, num_humans=humans))
+
+
+# ------------------------------------------------------------------------------------------ validation runs
+
+
+def summarize_twin(records: Sequence[TwinEpisodeRecord], policy_period_s: float) -> dict:
+    """``twin eval``'s summary keys (twin.eval.stats.summarize) plus the twin's own, each {"mean", "ci95", "n"}.
+
+    Latency statistics pool every action of every episode; the deadline-miss rate is per action.
+    """
+    from twin.eval.stats import mean_ci, proportion_ci, summarize
+
+    out = summarize(records)
+    lat = np.array([x for r in records for x in r.latencies_s], dtype=np.float64)
+    actions = int(lat.size)
+    misses = sum(r.deadline_misses for r in records)
+    out.update({
+        "personal_space_share": mean_ci([r.personal_space_share for r in records]),
+        "jerk_rms_m_s3": mean_ci([r.jerk_rms_m_s3 for r in records]),
+        "velocity_tracking_rmse_m_s": mean_ci([r.velocity_tracking_rmse_m_s for r in records]),
+        "latency_mean_s": mean_ci(lat.tolist()),
+        "latency_p99_s": float(np.quantile(lat, 0.99)) if actions else float("nan"),
+        "latency_max_s": float(lat.max()) if actions else float("nan"),
+        "actions": actions,
+        "deadline_miss_rate": proportion_ci(misses, actions),
+        "deadline_misses": int(misses),
+        "deadline_s": float(policy_period_s),
+        "skipped_policy_steps": int(sum(r.skipped_policy_steps for r in records)),
+        "contact_time_s": mean_ci([r.contact_time_s for r in records]),
+        "odometry_error_m": mean_ci([r.odometry_error_m for r in records]),
+        "physics_failures": int(sum(bool(r.physics_failure) for r in records)),
+    })
+    keys = sorted({k for r in records for k in r.perception_metrics})
+    if keys:
+        out["perception"] = {k: mean_ci([float(r.perception_metrics[k]) for r in records
+                                         if r.perception_metrics.get(k) is not None]) for k in keys}
+    return out
+
+
+@dataclass
+class ValidationResult:
+    records: list[TwinEpisodeRecord]
+    summary: dict
+    timers: LoopTimers
+    episodes_run: int
+
+
+def check_scenes(config: LoopConfig, seed: int, episode_ids: Sequence[int]) -> None:
+    """Place every episode's crowd up front, so an impossible crowd fails before any simulation."""
+    for k in episode_ids:
+        episode_scenario(config.scenario, seed, int(k))
+
+
+def validate(
+    policy, config: LoopConfig, *, episodes: int, seed: int, folder=None, progress: bool = True,
+    observers: Sequence[Any] = (), description: str | None = None, estimator=None,
+) -> ValidationResult:
+    """Run episodes 0..episodes-1 of `seed` through the closed loop; with a run `folder`
+    (twin.eval.run_folder) only the missing ones, each appended as it finishes, then the summary."""
+    from twin.noise import check_seed
+
+    seed = check_seed(seed)
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    done = set() if folder is None else set(folder.done)
+    todo = [k for k in range(episodes) if k not in done]
+    check_scenes(config, seed, todo)
+    world = make_world(config)
+    timers = LoopTimers()
+    new: list[TwinEpisodeRecord] = []
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    prog = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                    TextColumn("{task.fields[status]}"), disable=not progress)
+    with prog:
+        label = description or f"{getattr(policy, 'name', 'policy')} {config.scenario.kind} {config.wheels}"
+        task = prog.add_task(label, total=episodes, completed=episodes - len(todo), status="")
+        for k in todo:
+            rec = run_episode(world, policy, config, seed=seed, episode=k, observers=observers,
+                              estimator=estimator, timers=timers)
+            new.append(rec)
+            if folder is not None:
+                folder.append([rec])
+            ok = sum(r.success for r in new)
+            rtf = timers.sim_s / max(timers.total, 1e-9)
+            prog.update(task, advance=1, status=f"success {ok}/{len(new)}  {rtf:.0f}x real time")
+    if folder is None:
+        records = new
+    else:
+        records = [record_from_dict(d) for d in folder.sorted_records()]
+        if [r.episode_id for r in records] != list(range(episodes)):
+            raise RuntimeError(f"run folder {folder.path} holds episodes other than 0..{episodes - 1}")
+    records.sort(key=lambda r: r.episode_id)
+    return ValidationResult(records=records, summary=summarize_twin(records, config.policy_period_s),
+                            timers=timers, episodes_run=len(todo))

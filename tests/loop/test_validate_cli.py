@@ -1,0 +1,95 @@
+"""`twin validate`: one-line errors before any work, run folders, resume after a kill."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from twin.cli import app
+
+FAST = ["--wheels", "fast", "--humans", "2", "--device-profile", "zero", "--no-progress"]
+
+
+@pytest.mark.parametrize("args, hint", [
+    (["--policy", "nobody"], "unknown policy"),
+    (["--scenario", "triangle"], "--scenario"),
+    (["--device-profile", "abacus"], "--device-profile"),
+    (["--device-profile", "fixed:soon"], "--device-profile"),
+    (["--perception", "radar"], "--perception"),
+    (["--wheels", "tracks"], "--wheels"),
+    (["--humans", "60"], "could not place 60 humans"),
+    (["--seed", "-1"], "--seed"),
+    (["--policy", "teacher_qsm", "--checkpoint", "/nonexistent/teacher"], "teacher"),
+    (["--policy", "orca", "--nfe", "3"], "do not apply"),
+])
+def test_bad_input_is_a_one_line_error_with_status_2(args, hint):
+    result = CliRunner().invoke(app, ["validate", *FAST, *args])
+    assert result.exit_code == 2, result.output
+    assert hint in result.output
+    assert "Traceback" not in result.output
+
+
+def test_unwritable_or_file_out_is_refused_before_work(tmp_path):
+    target = tmp_path / "a_file"
+    target.write_text("x")
+    result = CliRunner().invoke(app, ["validate", *FAST, "--policy", "orca", "--out", str(target)])
+    assert result.exit_code == 2 and "not a folder" in result.output
+
+
+def test_corrupt_checkpoint_is_refused(tmp_path):
+    from policies.teacher.policy import DEFAULT_CHECKPOINT
+
+    stem = tmp_path / "broken"
+    (tmp_path / "broken.json").write_text(Path(f"{DEFAULT_CHECKPOINT}.json").read_text())
+    data = bytearray(Path(f"{DEFAULT_CHECKPOINT}.safetensors").read_bytes())
+    data[-8:] = b"\x00" * 8
+    (tmp_path / "broken.safetensors").write_bytes(bytes(data))
+    result = CliRunner().invoke(app, ["validate", *FAST, "--policy", "teacher_qsm", "--checkpoint", str(stem)])
+    assert result.exit_code == 2 and "Traceback" not in result.output
+
+
+def test_run_folder_refuses_to_overwrite_and_resume_after_a_kill_loses_and_duplicates_nothing(tmp_path):
+    episodes = 24
+    args = ["validate", *FAST, "--policy", "orca", "--episodes", str(episodes), "--seed", "3"]
+    whole = tmp_path / "whole"
+    assert CliRunner().invoke(app, [*args, "--out", str(whole)]).exit_code == 0
+    again = CliRunner().invoke(app, [*args, "--out", str(whole)])
+    assert again.exit_code == 2 and "--resume" in again.output
+
+    killed = tmp_path / "killed"
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    proc = subprocess.Popen([sys.executable, "-m", "twin.cli", *args, "--out", str(killed)], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    journal = killed / "episodes.jsonl"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if journal.exists() and journal.read_text().count("\n") >= 3:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    kept = journal.read_text().count("\n")
+    assert 3 <= kept < episodes, f"the kill came too late ({kept} episodes kept)"
+    assert not (killed / "summary.json").exists()
+    resumed = CliRunner().invoke(app, [*args, "--out", str(killed), "--resume"])
+    assert resumed.exit_code == 0, resumed.output
+    rows = list(csv.DictReader(open(killed / "episodes.csv")))
+    assert [int(r["episode_id"]) for r in rows] == list(range(episodes))
+    assert (killed / "episodes.csv").read_text() == (whole / "episodes.csv").read_text()
+    assert (killed / "summary.json").read_text() == (whole / "summary.json").read_text()
+    prov = json.loads((killed / "provenance.json").read_text())
+    assert prov["episodes_resumed"] == kept and prov["episodes_run"] == episodes - kept
+    summary = json.loads((whole / "summary.json").read_text())
+    for key in ("success_rate", "mean_return", "path_length_m", "personal_space_share", "jerk_rms_m_s3",
+                "velocity_tracking_rmse_m_s", "latency_mean_s", "deadline_miss_rate"):
+        assert key in summary
+    assert summary["config"]["loop_config"]["rates_hz"]["perception_hz"] == 40.0
