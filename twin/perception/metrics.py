@@ -1,0 +1,167 @@
+"""Perception metrics against ground truth: detection precision/recall, track RMSE, identity switches, MOTA.
+
+Ground truth enters perception only here (and the caller hands it over as plain arrays).
+
+API::
+
+    acc = PerceptionMetrics(MetricsConfig())
+    acc.add(dt_s=0.025, det_pos_robot=detections.pos_robot, gt_pos_robot=..., visible_fraction=...,
+            tracks=tracks, gt_pos_world=..., gt_vel_world=..., robot_pos_world=true_xy)
+    acc.summary()   # dict; PerceptionMetrics.combine([...]) aggregates episodes
+
+Definitions (per scan; sums over scans, then ratios):
+
+* Detections match pedestrians one to one (Hungarian on distance) within ``match_dist_m`` (0.3 m).
+  *Recall*: matched / pedestrians within ``near_m`` (8 m) of the sensor with at least
+  ``min_visible_fraction`` (half) of their width unoccluded. *recall_all*: matched / all pedestrians.
+  *Precision*: matched / detections within ``near_m``.
+* Confirmed tracks match pedestrians one to one within ``track_match_dist_m`` (0.5 m, the usual
+  CLEAR-MOT threshold for people tracked on the ground plane). *position_rmse_m* over matched tracks;
+  *velocity_rmse_m_s* over matched tracks older than ``min_track_age_s`` (1 s).
+* *Identity switch*: a pedestrian matched to a track id different from the one it was last
+  matched to. Reported per 100 track-seconds (confirmed tracks x scan period).
+* *MOTA* (CLEAR-MOT, Bernardin & Stiefelhagen 2008): 1 - (FN + FP + IDSW) / GT, where GT and FN
+  count the eligible pedestrians (near and half visible, as for recall), FP the confirmed tracks
+  within ``near_m`` matched to no pedestrian; a track on an occluded pedestrian is neither.
+
+``visible_fraction`` turns the LiDAR's noise-free per-beam hit ids into each pedestrian's
+unoccluded share of its angular width.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from twin.contracts import Tracks
+from twin.validation import require_in_range, require_non_negative, require_positive
+
+
+@dataclass(frozen=True, kw_only=True)
+class MetricsConfig:
+    match_dist_m: float = 0.3
+    track_match_dist_m: float = 0.5
+    near_m: float = 8.0
+    min_visible_fraction: float = 0.5
+    min_track_age_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        require_positive(self, "match_dist_m", "track_match_dist_m", "near_m")
+        require_in_range(self, "min_visible_fraction", 0.0, 1.0)
+        require_non_negative(self, "min_track_age_s")
+
+
+def visible_fraction(
+    true_geom: np.ndarray, angle_increment: float, ped_geom: np.ndarray,
+    ped_pos_sensor: np.ndarray, ped_radius: float,
+) -> np.ndarray:
+    """(N,) share of each pedestrian's angular width that its own surface fills in a noise-free scan.
+
+    `true_geom`: (n,) geom id hit by each beam; `ped_geom`: (N,) each pedestrian's geom id;
+    `ped_pos_sensor`: (N, 2) centres in the sensor frame. Outside the field of view counts as hidden.
+    """
+    d = np.hypot(ped_pos_sensor[:, 0], ped_pos_sensor[:, 1])
+    half = np.arcsin(np.clip(ped_radius / np.maximum(d, 1e-9), 0.0, 1.0))
+    # Beams the full, unoccluded silhouette spans; beams outside the field of view never hit, so
+    # a pedestrian half outside it counts half hidden.
+    expected = np.maximum(2.0 * half / angle_increment, 1.0)
+    lookup = np.full(int(max(true_geom.max(initial=-1), ped_geom.max(initial=-1))) + 2, -1)
+    lookup[ped_geom] = np.arange(len(ped_geom))
+    who = lookup[np.where(true_geom >= 0, true_geom, -1)]
+    hits = np.bincount(who[who >= 0], minlength=len(ped_geom)).astype(np.float64)
+    return np.clip(hits / expected, 0.0, 1.0)
+
+
+def _match(a: np.ndarray, b: np.ndarray, max_dist: float) -> tuple[np.ndarray, np.ndarray]:
+    if len(a) == 0 or len(b) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    d = np.hypot(*(a[:, None, :] - b[None, :, :]).transpose(2, 0, 1))
+    r, c = linear_sum_assignment(np.where(d <= max_dist, d, 1e6))
+    ok = d[r, c] <= max_dist
+    return r[ok], c[ok]
+
+
+@dataclass
+class PerceptionMetrics:
+    """Accumulates scans of one or more episodes (see the module docstring)."""
+
+    config: MetricsConfig = field(default_factory=MetricsConfig)
+    counts: dict = field(default_factory=lambda: dict.fromkeys(
+        ("eligible", "eligible_matched", "gt", "gt_matched", "det_near", "det_near_matched", "fp", "fn",
+         "id_switches", "pos_n", "vel_n"), 0))
+    sums: dict = field(default_factory=lambda: {"pos_se": 0.0, "vel_se": 0.0, "track_s": 0.0})
+    _last_id: dict = field(default_factory=dict)
+
+    def new_episode(self) -> None:
+        """Forget identities (track ids restart with a new tracker)."""
+        self._last_id = {}
+
+    def add(self, *, dt_s: float, det_pos_robot: np.ndarray, gt_pos_robot: np.ndarray,
+            visible_fraction: np.ndarray, tracks: Tracks, gt_pos_world: np.ndarray, gt_vel_world: np.ndarray,
+            robot_pos_world: np.ndarray) -> None:
+        cfg, n = self.config, self.counts
+        near = np.hypot(gt_pos_robot[:, 0], gt_pos_robot[:, 1]) <= cfg.near_m
+        eligible = near & (visible_fraction >= cfg.min_visible_fraction)
+        di, gi = _match(det_pos_robot, gt_pos_robot, cfg.match_dist_m)
+        det_near = np.hypot(det_pos_robot[:, 0], det_pos_robot[:, 1]) <= cfg.near_m
+        n["eligible"] += int(eligible.sum())
+        n["eligible_matched"] += int(eligible[gi].sum())
+        n["gt"] += len(gt_pos_robot)
+        n["gt_matched"] += len(gi)
+        n["det_near"] += int(det_near.sum())
+        n["det_near_matched"] += int(det_near[di].sum())
+
+        conf = np.flatnonzero(tracks.confirmed)
+        t_pos, t_vel = tracks.pos_world[conf], tracks.vel_world[conf]
+        ti, gj = _match(t_pos, gt_pos_world, cfg.track_match_dist_m)
+        self.sums["track_s"] += len(conf) * dt_s
+        err = t_pos[ti] - gt_pos_world[gj]
+        self.sums["pos_se"] += float((err ** 2).sum())
+        n["pos_n"] += len(ti)
+        old = tracks.age_s[conf][ti] >= cfg.min_track_age_s
+        verr = t_vel[ti][old] - gt_vel_world[gj][old]
+        self.sums["vel_se"] += float((verr ** 2).sum())
+        n["vel_n"] += int(old.sum())
+        ids = tracks.ids[conf][ti]
+        for g, tid in zip(gj.tolist(), ids.tolist(), strict=True):
+            last = self._last_id.get(g)
+            if last is not None and last != tid:
+                n["id_switches"] += 1
+            self._last_id[g] = tid
+        matched_gt = np.zeros(len(gt_pos_world), bool)
+        matched_gt[gj] = True
+        n["fn"] += int((eligible & ~matched_gt).sum())
+        unmatched = np.ones(len(conf), bool)
+        unmatched[ti] = False
+        track_near = np.hypot(*(t_pos - robot_pos_world[:2]).T) <= cfg.near_m if len(conf) else np.zeros(0, bool)
+        n["fp"] += int((unmatched & track_near).sum())
+
+    def summary(self) -> dict:
+        n, s = self.counts, self.sums
+
+        def ratio(a: float, b: float) -> float:
+            return float(a / b) if b else float("nan")
+
+        return {
+            "recall": ratio(n["eligible_matched"], n["eligible"]),
+            "precision": ratio(n["det_near_matched"], n["det_near"]),
+            "recall_all": ratio(n["gt_matched"], n["gt"]),
+            "position_rmse_m": float(np.sqrt(ratio(s["pos_se"], n["pos_n"]))),
+            "velocity_rmse_m_s": float(np.sqrt(ratio(s["vel_se"], n["vel_n"]))),
+            "id_switches_per_100_track_s": ratio(100.0 * n["id_switches"], s["track_s"]),
+            "mota": 1.0 - ratio(n["fn"] + n["fp"] + n["id_switches"], n["eligible"]),
+            "track_seconds": float(s["track_s"]),
+            "counts": dict(n),
+        }
+
+    @staticmethod
+    def combine(parts: list[PerceptionMetrics]) -> PerceptionMetrics:
+        out = PerceptionMetrics(parts[0].config if parts else MetricsConfig())
+        for p in parts:
+            for k, v in p.counts.items():
+                out.counts[k] += v
+            for k, v in p.sums.items():
+                out.sums[k] += v
+        return out

@@ -1,0 +1,1 @@
+"""Simulated sensors of the twin (the LiDAR); they read MuJoCo state, perception reads only their output."""

@@ -1,0 +1,231 @@
+"""A Hokuyo UST-20LX-like 2D LiDAR: ``mj_multiRay`` scans from the rover's ``lidar`` site plus a noise model.
+
+API (what the closed loop calls)::
+
+    lidar = Lidar(world.model, world.data, LidarConfig(), rng=np.random.default_rng(seed))
+    scan = lidar.scan()            # a twin.contracts.LaserScan of the current physics state
+    lidar.true_geom                # (n,) geom hit by each beam, noise-free: ground truth for metrics only
+
+Call ``scan()`` every ``1 / rate_hz`` of simulated time (``LidarConfig.check_physics_step`` says
+whether that period is a whole number of physics steps; ``Lidar`` refuses a model where it is not).
+The rover never sees itself: rays carry ``twin.world.layers.LIDAR_GEOMGROUP``, which drops every
+rover geom group (``bodyexclude`` would drop one body only, not the wheels and rollers).
+
+Defaults: the UST-20LX data sheet (Hokuyo UST-20LX specification, doc. C-42-04015): 270 degree
+field of view, 0.25 degree angular resolution (1081 beams), 25 ms scan (40 Hz), 0.06-20 m range,
+range accuracy +-40 mm, 1 mm output resolution (SCIP2.0 reports integer millimetres).
+
+Noise model (``LidarNoise``; every part a setting, zero turns it off), applied in this order:
+
+1. *Mixed pixels* at range edges: where two neighbouring beams differ by more than
+   ``mixed_pixel_jump_m``, the beam footprint straddles the foreground edge and the background,
+   and the sensor averages the two echoes. With probability ``mixed_pixel_prob`` one of the two
+   beams (either, equally likely) reports a range uniform between the two. Cooper, Raquet and
+   Patton (Photonics 2018, 5(2), 12, "Range information characterization of the Hokuyo UST-20LX")
+   found mixed pixels the UST-20LX's main error source; the probability is our assumption.
+2. *Gaussian range noise* ``range_std_m``: 20 mm, reading the data sheet's +-40 mm accuracy as a
+   2-sigma bound.
+3. *Quantisation* to ``range_quantum_m`` (1 mm, the output resolution).
+4. *Dropout*: each beam independently returns nothing (``nan``) with ``dropout_prob`` (0.5%, our
+   assumption: dark or glancing surfaces return too little light; Kneip et al., ICRA 2009,
+   characterised such failures on the URG-04LX, the data sheet gives no rate).
+5. *Misses* (nothing within ``range_max_m``) report ``range_max_m`` (``miss_value="max"``, what
+   many drivers publish) or ``inf`` (``"inf"``, ROS REP 117). Ranges below ``range_min_m`` stay
+   as measured and are invalid (``LaserScan.valid``).
+
+Scan skew: the mirror turns once per 25 ms and the 1081 beams are taken over 270/360 of it
+(``time_increment`` = 25 ms / 1440 steps). Beam ``i`` is taken at ``stamp + i * time_increment``
+and the last one now, so the scan is stamped ``(n - 1) * time_increment`` (18.7 ms) in the past,
+as ROS drivers stamp the first beam. With ``model_skew`` each beam is cast from the sensor pose
+at its own time, extrapolated back from the site's current linear and angular velocity: the yaw
+exactly per beam, the position per chunk of ``skew_chunks`` beams (at 1 m/s the position error is
+at most 1.9 cm / chunks / 2). At 1.5 rad/s of yaw the skew moves a point at 5 m by up to 14 cm,
+so it matters while turning; at the holonomic policies' usual wz = 0 it is the 1.9 cm of travel.
+Not modelled: the pedestrians' own motion during the scan (at most 1.9 cm at 1 m/s, inside the
+range noise): the world is frozen at the physics state of the call.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from twin.contracts import LaserScan
+from twin.validation import require_choice, require_in_range, require_int, require_non_negative, require_positive
+from twin.world.layers import LIDAR_GEOMGROUP
+
+
+@dataclass(frozen=True, kw_only=True)
+class LidarNoise:
+    """The noise model (see the module docstring for each part's source); zeros turn a part off."""
+
+    range_std_m: float = 0.02
+    range_quantum_m: float = 0.001
+    dropout_prob: float = 0.005
+    mixed_pixel_prob: float = 0.5
+    mixed_pixel_jump_m: float = 0.1
+
+    def __post_init__(self) -> None:
+        require_non_negative(self, "range_std_m", "range_quantum_m")
+        require_in_range(self, "dropout_prob", 0.0, 1.0)
+        require_in_range(self, "mixed_pixel_prob", 0.0, 1.0)
+        require_positive(self, "mixed_pixel_jump_m")
+
+    @staticmethod
+    def off() -> LidarNoise:
+        """A perfect sensor (still quantised to nothing, never dropping, never mixing)."""
+        return LidarNoise(range_std_m=0.0, range_quantum_m=0.0, dropout_prob=0.0, mixed_pixel_prob=0.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class LidarConfig:
+    """Sensor geometry, timing and noise; defaults are the UST-20LX's (module docstring)."""
+
+    rate_hz: float = 40.0
+    fov_deg: float = 270.0
+    resolution_deg: float = 0.25
+    range_min_m: float = 0.06
+    range_max_m: float = 20.0
+    #: Angular steps per mirror revolution (360 / 0.25); sets the time between beams.
+    steps_per_revolution: int = 1440
+    miss_value: str = "max"
+    model_skew: bool = True
+    skew_chunks: int = 8
+    site: str = "rover/lidar"
+    noise: LidarNoise = LidarNoise()
+
+    def __post_init__(self) -> None:
+        require_positive(self, "rate_hz", "resolution_deg", "range_min_m", "range_max_m")
+        require_in_range(self, "fov_deg", 0.0, 360.0, low_open=True)
+        require_int(self, "steps_per_revolution", minimum=1)
+        require_int(self, "skew_chunks", minimum=1)
+        require_choice(self, "miss_value", ("max", "inf"))
+        if self.range_min_m >= self.range_max_m:
+            raise ValueError(
+                f"LidarConfig.range_min_m ({self.range_min_m}) must be below range_max_m ({self.range_max_m})"
+            )
+        if self.num_beams > self.steps_per_revolution:
+            raise ValueError(
+                f"LidarConfig: {self.num_beams} beams exceed steps_per_revolution={self.steps_per_revolution}"
+            )
+
+    @property
+    def num_beams(self) -> int:
+        """Beams per scan, both ends included: 270 / 0.25 + 1 = 1081."""
+        return int(round(self.fov_deg / self.resolution_deg)) + 1
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def time_increment_s(self) -> float:
+        return self.period_s / self.steps_per_revolution
+
+    def check_physics_step(self, physics_dt_s: float) -> int:
+        """Physics steps per scan; a ValueError when the scan period is not a whole number of them."""
+        ratio = self.period_s / physics_dt_s
+        n = round(ratio)
+        if n < 1 or abs(ratio - n) > 1e-9 * max(1.0, ratio):
+            raise ValueError(
+                f"LidarConfig.rate_hz={self.rate_hz}: the scan period {self.period_s:g} s is not an integer "
+                f"multiple of the physics step {physics_dt_s:g} s"
+            )
+        return n
+
+
+class Lidar:
+    """Ray-cast scans of one model/data pair (see the module docstring)."""
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, config: LidarConfig = LidarConfig(), *,
+                 rng: np.random.Generator):
+        config.check_physics_step(model.opt.timestep)
+        self.model, self.data, self.config = model, data, config
+        self.rng = rng
+        self._site = model.site(config.site).id
+        n = config.num_beams
+        half = math.radians(config.fov_deg) / 2.0
+        self.angle_min = -half
+        self.angle_increment = math.radians(config.resolution_deg)
+        self._angles = self.angle_min + self.angle_increment * np.arange(n)
+        self._local = np.stack([np.cos(self._angles), np.sin(self._angles), np.zeros(n)], axis=1)
+        # Beam i is taken (n - 1 - i) * time_increment before the last one (taken now).
+        self._dt_beam = (np.arange(n) - (n - 1)) * config.time_increment_s
+        self._chunks = np.array_split(np.arange(n), config.skew_chunks if config.model_skew else 1)
+        self._geom = np.zeros(n, np.int32)
+        self._dist = np.zeros(n)
+        self._vel = np.zeros(6)
+        #: Noise-free geom id of each beam's hit (-1: none) in the last scan: ground truth for metrics only.
+        self.true_geom = np.full(n, -1, np.int32)
+        #: Noise-free ranges (m, inf for a miss) of the last scan: ground truth for metrics only.
+        self.true_ranges = np.full(n, np.inf)
+
+    def scan(self) -> LaserScan:
+        """The scan whose last beam is taken at the current physics time."""
+        model, data, cfg = self.model, self.data, self.config
+        origin = data.site_xpos[self._site]
+        rot = data.site_xmat[self._site].reshape(3, 3)
+        vec = self._local @ rot.T  # world-frame beam directions (the scan plane tilts with the rover)
+        if cfg.model_skew:
+            mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_SITE, self._site, self._vel, 0)
+            wz = self._vel[2]
+            if wz != 0.0:
+                a = wz * self._dt_beam
+                c, s = np.cos(a), np.sin(a)
+                x, y = vec[:, 0].copy(), vec[:, 1].copy()
+                vec[:, 0] = c * x - s * y
+                vec[:, 1] = s * x + c * y
+            lin = self._vel[3:]
+        geom, dist = self._geom, self._dist
+        for idx in self._chunks:
+            i0, i1 = int(idx[0]), int(idx[-1]) + 1
+            if cfg.model_skew:
+                pnt = origin + lin * self._dt_beam[(i0 + i1 - 1) // 2]
+            else:
+                pnt = origin
+            mujoco.mj_multiRay(
+                model, data, np.ascontiguousarray(pnt, dtype=np.float64), np.ascontiguousarray(vec[i0:i1]).ravel(),
+                LIDAR_GEOMGROUP, 1, -1, geom[i0:i1], dist[i0:i1], None, i1 - i0, cfg.range_max_m,
+            )
+        hit = (geom >= 0) & (dist <= cfg.range_max_m)
+        truth = np.where(hit, dist, np.inf)
+        self.true_geom = np.where(hit, geom, -1).astype(np.int32)
+        self.true_ranges = truth
+        ranges = apply_noise(truth, cfg, self.rng)
+        return LaserScan(
+            stamp=float(data.time) + float(self._dt_beam[0]), angle_min=self.angle_min,
+            angle_increment=self.angle_increment, time_increment=cfg.time_increment_s, scan_time=cfg.period_s,
+            range_min=cfg.range_min_m, range_max=cfg.range_max_m, ranges=ranges,
+        )
+
+
+def apply_noise(true_ranges: np.ndarray, config: LidarConfig, rng: np.random.Generator) -> np.ndarray:
+    """Noisy float32 ranges from noise-free ones (inf = nothing within range_max); see the module docstring."""
+    noise = config.noise
+    r = np.array(true_ranges, dtype=np.float64)
+    n = r.shape[0]
+    miss = ~np.isfinite(r)
+    if noise.mixed_pixel_prob > 0.0 and n > 1:
+        a, b = r[:-1], r[1:]
+        both = ~(miss[:-1] | miss[1:])
+        with np.errstate(invalid="ignore"):  # inf - inf at misses, masked by `both`
+            edge = np.flatnonzero(both & (np.abs(b - a) > noise.mixed_pixel_jump_m))
+        if edge.size:
+            draw = rng.random((edge.size, 3))
+            edge_mixed = edge[draw[:, 0] < noise.mixed_pixel_prob]
+            side = (draw[draw[:, 0] < noise.mixed_pixel_prob, 1] < 0.5).astype(np.int64)
+            frac = draw[draw[:, 0] < noise.mixed_pixel_prob, 2]
+            lo, hi = r[edge_mixed], r[edge_mixed + 1]
+            r[edge_mixed + side] = lo + frac * (hi - lo)
+    if noise.range_std_m > 0.0:
+        r = r + rng.normal(0.0, noise.range_std_m, n)
+    if noise.range_quantum_m > 0.0:
+        r = np.round(r / noise.range_quantum_m) * noise.range_quantum_m
+    r = np.maximum(r, 0.0)
+    r[miss] = config.range_max_m if config.miss_value == "max" else np.inf
+    if noise.dropout_prob > 0.0:
+        r[rng.random(n) < noise.dropout_prob] = np.nan
+    return r.astype(np.float32)
