@@ -36,6 +36,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+
 @dataclass(frozen=True, kw_only=True)
 class NavState:
     """Robot-centric, goal-aligned navigation state of B scenes (see the module docstring)."""
@@ -136,6 +137,7 @@ class Detections:
     radius: np.ndarray  # (K,) m, fitted radius
     width: np.ndarray  # (K,) m, extent of the segment's end points
     num_points: np.ndarray  # (K,) int, beams in the segment
+    partial: np.ndarray  # (K,) bool, silhouette cut by a nearer object or the field of view's edge
 
     def __len__(self) -> int:
         return int(self.pos_robot.shape[0])
