@@ -146,8 +146,12 @@ def drive_cmd(
     seed: int = typer.Option(0, help="Seed (the scene is episode 0 of this seed, as in the kinematic world)."),
     invisible: bool = typer.Option(False, "--invisible/--visible", help="Robot invisible to the pedestrians."),
     video: Path | None = typer.Option(None, help="Write an offscreen MP4 here (MUJOCO_GL=egl or osmesa)."),
+    policy: str = typer.Option("straight", help="Registered policy name; 'straight' drives at the goal, no avoidance."),
+    device_profile: str = typer.Option("zero", help="Action latency (as `twin validate --device-profile`)."),
 ) -> None:
-    """Drive the MuJoCo twin rover to its goal through an ORCA crowd (go-to-goal, no avoidance)."""
+    """One closed-loop twin episode (a one-episode `twin validate`), by default straight at the goal."""
+    from policies.base import make_policy
+    from twin.latency import LatencyModel
     from twin.noise import check_seed
     from twin.paths import OutputPathError, check_output_file, check_video_backend
 
@@ -166,8 +170,16 @@ def drive_cmd(
     except RuntimeError as exc:  # mujoco refuses to import with an invalid MUJOCO_GL
         raise typer.BadParameter(f"{exc}; use MUJOCO_GL=egl or MUJOCO_GL=osmesa, or unset it") from exc
     try:
-        summary = run_drive(wheels=wheels, humans=humans, scenario=scenario, seconds=seconds, seed=seed,
-                            invisible=invisible, video=video)
+        latency = LatencyModel.parse(device_profile)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--device-profile") from exc
+    try:
+        pol = make_policy(policy)
+    except (ValueError, TypeError, OSError) as exc:
+        raise typer.BadParameter(str(exc), param_hint="--policy") from exc
+    try:
+        summary = run_drive(pol, wheels=wheels, humans=humans, scenario=scenario, seconds=seconds, seed=seed,
+                            invisible=invisible, video=video, latency=latency)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     console.print_json(data=summary)

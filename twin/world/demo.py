@@ -1,8 +1,10 @@
-"""A drive demo of the twin: the rover heads for its goal through an ORCA crowd (entry point for `twin drive`).
+"""`twin drive`: one closed-loop episode of the twin with a simple policy, optionally filmed.
 
-The rover uses a plain go-to-goal command (no avoidance): the demo exercises physics, wheels,
-pedestrians and contacts, not a policy. Optionally writes an offscreen MP4 (needs MUJOCO_GL=egl
-or osmesa and imageio-ffmpeg).
+There is one loop (``twin.loop``): a drive is a one-episode validation run whose time limit is the
+requested duration, by default with the ``straight`` policy (straight at the goal, no avoidance)
+and no latency, so it exercises physics, wheels, pedestrians and contacts rather than a policy.
+``VideoObserver`` renders frames offscreen as a loop observer (needs MUJOCO_GL=egl or osmesa and
+imageio-ffmpeg); the users' tools' renderer (``twin.viz``) replaces it when it lands.
 """
 
 from __future__ import annotations
@@ -10,18 +12,19 @@ from __future__ import annotations
 import json
 import math
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from twin.contracts import Command
-from twin.crowd.scenarios import ScenarioConfig, episode_scenario
-from twin.world.scene import SceneConfig
-from twin.world.twin_world import TwinWorld, TwinWorldConfig
+from twin.crowd.scenarios import ScenarioConfig
+from twin.latency import LatencyModel
+from twin.loop import EpisodeStart, LoopConfig, LoopFrame, make_world, run_episode
 
 
 def go_to_goal(pose_world: np.ndarray, goal_world: np.ndarray, speed_mps: float) -> Command:
-    """Holonomic body-frame command toward the goal, slowing inside the last 0.5 m."""
+    """Holonomic body-frame command toward the goal, slowing inside the last 0.5 m (scripted drives, tuning)."""
     offset = goal_world - pose_world[:2]
     dist = float(np.linalg.norm(offset))
     v = offset / max(dist, 1e-9) * min(speed_mps, 2.0 * dist)
@@ -29,64 +32,115 @@ def go_to_goal(pose_world: np.ndarray, goal_world: np.ndarray, speed_mps: float)
     return Command(vx=float(c * v[0] + s * v[1]), vy=float(-s * v[0] + c * v[1]), wz=0.0)
 
 
+class VideoObserver:
+    """Loop observer: renders the live world at `fps` (chase camera above the rover) and writes an MP4."""
+
+    def __init__(self, path: Path, fps: int = 25, width: int = 640, height: int = 480) -> None:
+        self.path, self.fps, self.width, self.height = Path(path), int(fps), int(width), int(height)
+        self.frames: list[np.ndarray] = []
+        self._next_t = 0.0
+
+    def on_episode_start(self, start: EpisodeStart) -> None:
+        import mujoco  # rendering only
+
+        self.world = start.world
+        self.renderer = mujoco.Renderer(start.world.model, height=self.height, width=self.width)
+        self.camera = mujoco.MjvCamera()
+        self.camera.distance, self.camera.elevation, self.camera.azimuth = 9.0, -50.0, 90.0
+
+    def on_frame(self, frame: LoopFrame) -> None:
+        if frame.time_s + 1e-9 < self._next_t:
+            return
+        self._next_t += 1.0 / self.fps
+        self.camera.lookat[:] = [*frame.truth.robot_pose_world[:2], 0.5]
+        self.renderer.update_scene(self.world.data, self.camera)
+        self.frames.append(self.renderer.render().copy())
+
+    def on_episode_end(self, record) -> None:
+        import imageio.v2 as imageio  # optional heavy import
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        imageio.mimwrite(self.path, self.frames, fps=self.fps)
+        self.renderer.close()
+
+
+class _DriveLog:
+    """Loop observer collecting what the drive summary reports."""
+
+    def __init__(self, goal_radius_m: float) -> None:
+        self.goal_radius_m = goal_radius_m
+        self.reached: float | None = None
+        self.contact_ticks = 0
+
+    def on_episode_start(self, start: EpisodeStart) -> None:
+        self.goal = np.asarray(start.scenario.robot_goal)
+
+    def on_frame(self, frame: LoopFrame) -> None:
+        if self.reached is None and np.linalg.norm(frame.truth.robot_pose_world[:2] - self.goal) < self.goal_radius_m:
+            self.reached = frame.truth.time_s
+
+
 def run_drive(
+    policy=None,
     wheels: str = "rollers",
     humans: int = 5,
     scenario: str = "circle",
     seconds: float = 15.0,
     seed: int = 0,
     invisible: bool = False,
-    speed_mps: float = 0.8,
     video: Path | None = None,
     fps: int = 25,
+    latency: LatencyModel | None = None,
 ) -> dict:
-    """Drive one episode and return a summary (JSON-serialisable); `video` writes an MP4 there."""
-    config = TwinWorldConfig(scene=SceneConfig(wheels=wheels), step_s=0.04, robot_visible=not invisible)
-    world = TwinWorld(config)
-    # Episode 0 of `seed`: the very scene the kinematic world runs as its episode 0 of that seed.
-    sc = episode_scenario(ScenarioConfig(kind=scenario, num_humans=humans), seed, 0)
-    out = world.reset(sc, seed=seed)
-    frames, renderer, camera = [], None, None
-    if video is not None:
-        import mujoco  # rendering only
+    """Drive episode 0 of `seed` for at most `seconds` through the loop; returns a JSON-serialisable summary.
 
-        renderer = mujoco.Renderer(world.model, height=480, width=640)
-        camera = mujoco.MjvCamera()
-        camera.distance, camera.elevation, camera.azimuth = 9.0, -50.0, 90.0
-    contacts, min_clearance, reached = 0, np.inf, None
-    every = max(1, round(1.0 / (fps * config.step_s)))
+    `policy` defaults to straight-at-the-goal (a Policy object; the CLI builds it by name). The episode
+    ends at its first outcome (goal, collision) or after `seconds` rounded up to a policy step.
+    """
+    if policy is None:
+        policy = _Straight()
+    base = LoopConfig()
+    # The rules' timeout step still runs (CrowdNav): a limit one policy period early ends at `seconds`.
+    limit = max(float(seconds) - base.policy_period_s, 1e-6)
+    config = LoopConfig(
+        scenario=ScenarioConfig(kind=scenario, num_humans=humans), robot_visible=not invisible, wheels=wheels,
+        latency=latency or LatencyModel(profile="zero"),
+        rules=replace(base.rules, time_limit_s=limit, timeout_margin_s=0.0),
+    )
+    world = make_world(config)
+    log = _DriveLog(config.scenario.robot_radius_m)
+    observers = [log] + ([VideoObserver(Path(video), fps=fps)] if video is not None else [])
     t0 = time.perf_counter()
-    for k in range(round(seconds / config.step_s)):
-        out = world.step(go_to_goal(out.truth.robot_pose_world, sc.robot_goal, speed_mps))
-        if out.failure is not None:
-            break
-        contacts += sum(c.kind == "rover_pedestrian" for c in out.contacts)
-        if humans:
-            gaps = np.linalg.norm(out.truth.human_pos_world - out.truth.robot_pose_world[:2], axis=1)
-            min_clearance = min(min_clearance, float(gaps.min()) - sc.robot_radius - float(sc.human_radius.max()))
-        if reached is None and np.linalg.norm(out.truth.robot_pose_world[:2] - sc.robot_goal) < sc.robot_radius:
-            reached = out.truth.time_s
-        if renderer is not None and k % every == 0:
-            camera.lookat[:] = [*out.truth.robot_pose_world[:2], 0.5]
-            renderer.update_scene(world.data, camera)
-            frames.append(renderer.render().copy())
+    rec = run_episode(world, policy, config, seed=seed, episode=0, observers=observers)
     wall = time.perf_counter() - t0
+    outcome = ("success" if rec.success else "collision" if rec.collision else "timeout" if rec.timeout
+               else "physics_failure" if rec.physics_failure else "unknown")
     summary = {
-        "wheels": wheels, "humans": humans, "scenario": scenario, "seed": seed, "robot_visible": not invisible,
-        "sim_time_s": out.truth.time_s, "real_time_factor": out.truth.time_s / wall,
-        "goal_reached_at_s": reached, "rover_pedestrian_contact_steps": int(contacts),
-        "min_clearance_m": None if not np.isfinite(min_clearance) else min_clearance,
-        "odometry_error_m": float(np.linalg.norm(out.odometry_pose_world[:2] - out.truth.robot_pose_world[:2])),
-        "physics_failure": None if out.failure is None else out.failure.cause,
+        "policy": getattr(policy, "name", "policy"), "wheels": wheels, "humans": humans, "scenario": scenario,
+        "seed": seed, "robot_visible": not invisible, "outcome": outcome,
+        "sim_time_s": rec.duration_s, "real_time_factor": rec.duration_s / wall,
+        "goal_reached_at_s": log.reached, "time_to_goal_s": None if not rec.success else rec.time_to_goal_s,
+        "rover_pedestrian_contact_s": rec.contact_time_s,
+        "min_clearance_m": rec.min_distance_m if np.isfinite(rec.min_distance_m) else None,
+        "path_length_m": rec.path_length_m, "velocity_tracking_rmse_m_s": rec.velocity_tracking_rmse_m_s,
+        "odometry_error_m": rec.odometry_error_m, "physics_failure": rec.physics_failure or None,
     }
     if video is not None:
-        import imageio.v2 as imageio  # optional heavy import
-
-        Path(video).parent.mkdir(parents=True, exist_ok=True)
-        imageio.mimwrite(video, frames, fps=fps)
         summary["video"] = str(video)
-        renderer.close()
     return summary
+
+
+class _Straight:
+    """Straight at the goal at v_pref (the same as policies.baselines.StraightPolicy; twin cannot import policies)."""
+
+    name = "straight"
+    nfe = 0
+
+    def act(self, state, *, generator=None, noise=None) -> np.ndarray:
+        from twin.geometry import world_from_goal
+
+        vel_goal = np.stack([state.v_pref, np.zeros_like(state.v_pref)], axis=1).astype(np.float64)
+        return world_from_goal(vel_goal, state.goal_heading)
 
 
 if __name__ == "__main__":
