@@ -22,6 +22,11 @@ _REGISTRY: dict[str, str] = {
     "straight": "policies.baselines:StraightPolicy",
     "orca": "policies.baselines:OrcaPolicy",
     "teacher_qsm": "policies.teacher.policy:load_teacher",
+    # Students distilled from the teacher (policies/students, issue 10).
+    "student_flow": "policies.students.policy:load_student_flow",
+    "rectified_flow": "policies.students.policy:load_rectified_flow",
+    "consistency": "policies.students.policy:load_consistency",
+    "bc_gaussian": "policies.students.policy:load_bc_gaussian",
 }
 
 

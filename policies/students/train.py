@@ -1,0 +1,194 @@
+"""Training loops of the students' heads on a precomputed distillation data set (the encoder stays frozen).
+
+One loop (:func:`fit`) serves every head: a loss on a random mini-batch of rows, Adam with a cosine
+learning-rate decay, a validation loss on the held-out rows every ``log_every`` iterations
+(metrics CSV), an optional callback (e.g. a fixed-seed evaluation) every ``eval_every``, and a
+resumable state file (weights, optimiser, RNG, iteration; safetensors + JSON, no pickles).
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from policies.checkpoint import load_checkpoint, pack, save_checkpoint, unpack
+from policies.students.model import Student
+
+Batch = dict[str, torch.Tensor]
+LossFn = Callable[[Student, Batch, torch.Generator], torch.Tensor]
+
+
+@dataclass(frozen=True, kw_only=True)
+class FitConfig:
+    """Iterations, batch, learning rate (cosine-decayed to ``lr_final``) and logging cadence."""
+
+    iterations: int = 20_000
+    batch_size: int = 512
+    lr: float = 1e-3
+    lr_final: float = 1e-5
+    log_every: int = 500
+    eval_every: int = 0
+    save_every: int = 2_000
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("iterations", "batch_size", "log_every", "save_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"FitConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.eval_every < 0:
+            raise ValueError(f"FitConfig.eval_every must be >= 0, got {self.eval_every}")
+        if not 0 < self.lr_final <= self.lr:
+            raise ValueError(f"FitConfig needs 0 < lr_final <= lr, got {self.lr_final}, {self.lr}")
+
+
+# ---------------------------------------------------------------------------------------- losses
+def prior_loss(model: Student, b: Batch, gen: torch.Generator) -> torch.Tensor:
+    """Mean -log p_psi(a | s) of the teacher's actions."""
+    return model.prior.nll(b["embedding"], b["action"]).mean()
+
+
+def flow_loss(start_key: str, end_key: str) -> LossFn:
+    """Flow matching on (start, end) pairs: x_t = (1 - t) end + t start, target end - start."""
+
+    def loss(model: Student, b: Batch, gen: torch.Generator) -> torch.Tensor:
+        x1, a = b[start_key], b[end_key]
+        t = torch.rand(x1.shape[0], generator=gen)
+        xt = (1.0 - t[:, None]) * a + t[:, None] * x1
+        v = model.field(b["embedding"], xt, t)
+        return ((v - (a - x1)) ** 2).sum(dim=1).mean()
+
+    return loss
+
+
+class ConsistencyLoss:
+    """Consistency distillation along the teacher's stored ODE path: f(x_n, k_n) -> EMA f(x_{n+1}, k_{n+1}).
+
+    ``path[:, n]`` is the teacher's probability-flow ODE at level ``grid[n]`` and ``path[:, -1]`` the
+    clean end (level -1, where f is the identity), so the targets need no teacher call.
+    """
+
+    def __init__(self, model: Student, grid: tuple[int, ...], ema: float = 0.995) -> None:
+        self.levels = torch.tensor([*grid, -1], dtype=torch.long)
+        self.target = copy.deepcopy(model.field).requires_grad_(False)
+        self.ema = ema
+
+    def __call__(self, model: Student, b: Batch, gen: torch.Generator) -> torch.Tensor:
+        path, z = b["ode_path"], b["embedding"]
+        bsz = z.shape[0]
+        n = torch.randint(0, self.levels.numel() - 1, (bsz,), generator=gen)
+        rows = torch.arange(bsz)
+        x_n, x_next = path[rows, n], path[rows, n + 1]
+        k_n, k_next = self.levels[n], self.levels[n + 1]
+        pred = model.consistency_fn(model.field.condition(z), x_n, k_n)
+        with torch.no_grad():
+            online = model.field
+            model.field = self.target
+            try:
+                target = model.consistency_fn(self.target.condition(z), x_next, k_next)
+            finally:
+                model.field = online
+        return ((pred - target) ** 2).sum(dim=1).mean()
+
+    @torch.no_grad()
+    def after_step(self, model: Student) -> None:
+        for p_t, p in zip(self.target.parameters(), model.field.parameters()):
+            p_t.lerp_(p, 1.0 - self.ema)
+
+
+# ------------------------------------------------------------------------------------------ loop
+def _lr(config: FitConfig, it: int) -> float:
+    frac = min(it / config.iterations, 1.0)
+    return config.lr_final + 0.5 * (config.lr - config.lr_final) * (1.0 + math.cos(math.pi * frac))
+
+
+def fit(model: Student, module: nn.Module, loss_fn: LossFn, train: Batch, val: Batch, config: FitConfig, *,
+        run_dir: Path, on_eval: Callable[[int], dict] | None = None, progress: Callable[[int], None] | None = None,
+        after_step: Callable[[Student], None] | None = None) -> list[dict]:
+    """Train `module` (a part of `model`) on `loss_fn`; resumes from ``run_dir/state`` if present.
+
+    Returns the metric rows (also in ``run_dir/metrics.csv``).
+    """
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    params = [p for p in module.parameters() if p.requires_grad]
+    opt = torch.optim.Adam(params, lr=config.lr)
+    gen = torch.Generator().manual_seed(config.seed)
+    np_rng = np.random.default_rng(config.seed)
+    rows: list[dict] = []
+    it = 0
+    state_path = run_dir / "state"
+    if (run_dir / "state.json").is_file():
+        tensors, meta = load_checkpoint(state_path)
+        model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
+        opt.load_state_dict(unpack(meta["optimizer"], tensors))
+        gen.set_state(tensors["rng.torch"])
+        np_rng.bit_generator.state = meta["rng_numpy"]
+        it, rows = int(meta["iteration"]), list(meta["rows"])
+        extra = getattr(loss_fn, "target", None)
+        if extra is not None:
+            extra.load_state_dict({k[7:]: v for k, v in tensors.items() if k.startswith("target.")})
+    n = next(iter(train.values())).shape[0]
+    t0 = time.perf_counter() - (rows[-1]["wall_s"] if rows else 0.0)
+    module.train()
+    while it < config.iterations:
+        idx = torch.from_numpy(np_rng.integers(0, n, config.batch_size))
+        batch = {k: v[idx] for k, v in train.items()}
+        for g in opt.param_groups:
+            g["lr"] = _lr(config, it)
+        loss = loss_fn(model, batch, gen)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        if after_step is not None:
+            after_step(model)
+        it += 1
+        if progress is not None:
+            progress(it)
+        last = it == config.iterations
+        if it % config.log_every == 0 or last:
+            model.refresh()
+            with torch.no_grad():
+                vloss = float(np.mean([float(loss_fn(model, {k: v[lo:lo + 4096] for k, v in val.items()}, torch.Generator().manual_seed(1)))
+                                       for lo in range(0, next(iter(val.values())).shape[0], 4096)]))
+            row = {"iteration": it, "train_loss": float(loss.detach()), "val_loss": vloss,
+                   "lr": _lr(config, it), "wall_s": round(time.perf_counter() - t0, 2)}
+            if on_eval is not None and config.eval_every and (it % config.eval_every == 0 or last):
+                model.eval()
+                row.update(on_eval(it))
+                model.train()
+            rows.append(row)
+            _write_csv(run_dir / "metrics.csv", rows)
+        if it % config.save_every == 0 and not last:
+            _save_state(state_path, model, opt, gen, np_rng, it, rows, getattr(loss_fn, "target", None))
+    model.eval()
+    model.refresh()
+    return rows
+
+
+def _save_state(path: Path, model: Student, opt, gen, np_rng, it: int, rows: list[dict], target) -> None:
+    tree, tensors = pack(opt.state_dict(), "opt")
+    tensors.update({f"model.{k}": v for k, v in model.state_dict().items()})
+    if target is not None:
+        tensors.update({f"target.{k}": v for k, v in target.state_dict().items()})
+    tensors["rng.torch"] = gen.get_state()
+    save_checkpoint(path, tensors, {"optimizer": tree, "rng_numpy": np_rng.bit_generator.state, "iteration": it,
+                                    "rows": rows})
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    keys: list[str] = []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
