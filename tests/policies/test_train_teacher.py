@@ -1,35 +1,29 @@
-"""A tiny real run of scripts/train_teacher.py: all phases, a loadable checkpoint, resume after it."""
+"""Tiny real runs of the teacher's training (policies.training.teacher, scripts/train_teacher.py)."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 from conftest import random_state
 
 from policies.teacher.policy import load_teacher
-
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "train_teacher.py"
+from policies.training import teacher
 
 
 def _module():
-    spec = importlib.util.spec_from_file_location("train_teacher", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # dataclasses resolve string annotations through sys.modules
-    spec.loader.exec_module(mod)
-    return mod
+    return teacher
 
 
 def test_smoke_run_writes_a_loadable_teacher_and_resumes(tmp_path):
     mod = _module()
     out = tmp_path / "run"
-    argv = ["--smoke", "--out-dir", str(out), "--max-minutes", "0.06", "--ship", str(tmp_path / "shipped")]
+    argv = ["--smoke", "--out-dir", str(out), "--online-updates", "20", "--ship", str(tmp_path / "shipped")]
     mod.main(argv)
-    for name in ("metrics.csv", "eval.csv", "resume.json", "replay.npz", "teacher_final.json", "learning_curve.png"):
+    for name in ("metrics.csv", "eval.csv", "resume.json", "teacher_final.json", "learning_curve.png"):
         assert (out / name).is_file(), name
+    replay = json.loads((out / "resume.json").read_text())["files"]["replay.npz"]
+    assert (out / replay).is_file() and len(list(out.glob("replay.*"))) == 1  # the previous saves' files are gone
     policy = load_teacher(checkpoint=tmp_path / "shipped", nfe=3)
     meta = policy.metadata
     assert meta["training"]["updates"] > 0 and meta["training"]["episodes"] > 0
@@ -39,7 +33,7 @@ def test_smoke_run_writes_a_loadable_teacher_and_resumes(tmp_path):
     assert actions.shape == (4, 2) and np.all(np.isfinite(actions))
     # A second invocation finds the finished run and only re-exports it.
     updates = json.loads((out / "resume.json").read_text())["updates"]
-    mod.main(["--smoke", "--out-dir", str(out), "--max-minutes", "0.06"])
+    mod.main(["--smoke", "--out-dir", str(out), "--online-updates", "20"])
     assert json.loads((out / "resume.json").read_text())["updates"] == updates
 
 
@@ -57,7 +51,7 @@ def test_weight_average_is_what_gets_evaluated_and_saved(tmp_path):
 
     mod = _module()
     out = tmp_path / "run"
-    mod.main(["--smoke", "--out-dir", str(out), "--max-minutes", "0.06", "--actor-ema", "0.9",
+    mod.main(["--smoke", "--out-dir", str(out), "--online-updates", "10", "--actor-ema", "0.9",
               "--critic-layernorm", "--explore-noise", "0.2", "--explore-noise-final", "0"])
     tensors, meta = load_checkpoint(out / "resume")
     state = unpack(meta["tree"], tensors)
