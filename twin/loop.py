@@ -302,11 +302,94 @@ class GroundTruthEstimator:
         return {}
 
 
+class LidarEstimator:
+    """The robot's own stack: LiDAR scan -> detection -> tracking (odometry frame) -> NavState estimate.
+
+    Every perception tick scans (``twin.sensors.lidar``), detects (``twin.perception.detection``) and
+    updates the tracker with the odometry pose (``twin.perception.tracking``); at a policy step the
+    NavState comes from odometry and the confirmed tracks (``twin.perception.estimate``). Ground truth
+    enters only the perception metrics (``twin.perception.metrics``), timed apart from the stack.
+    """
+
+    name = "lidar"
+
+    def __init__(self, config: LoopConfig):
+        from twin.perception.detection import DetectorConfig
+        from twin.perception.estimate import EstimatorConfig
+        from twin.perception.tracking import Tracker, TrackerConfig
+        from twin.sensors.lidar import LidarConfig
+
+        self.config = config
+        self.lidar_config = LidarConfig(rate_hz=config.perception_rate_hz)
+        self.lidar_config.check_physics_step(config.dt_s)
+        self.detector_config = DetectorConfig()
+        self.estimator_config = EstimatorConfig(max_humans=config.max_humans, v_pref_m_s=config.rules.v_pref_mps)
+        self.tracker = Tracker(TrackerConfig())
+        self.lidar = None
+        self.metrics_s = 0.0
+        self.lidar_s = 0.0
+
+    def reset(self, world, scenario: Scenario, first, seed: int) -> None:
+        from twin.perception.metrics import PerceptionMetrics
+        from twin.sensors.lidar import Lidar
+        from twin.world.pedestrians import pedestrian_name
+
+        self.scenario = scenario
+        self.lidar = Lidar(world.model, world.data, self.lidar_config, rng=np.random.default_rng(seed))
+        self.tracker.reset()
+        self._metrics = PerceptionMetrics()
+        self._metrics.new_episode()
+        self._ped_geom = np.array([world.model.geom(f"{pedestrian_name(i)}_geom").id
+                                   for i in range(len(scenario.human_radius))], dtype=np.int64)
+        self.tracks = self.tracker.tracks()
+
+    def sense(self, world, step) -> Perceived:
+        from twin.perception.detection import detect
+
+        t0 = time.perf_counter()
+        scan = self.lidar.scan()
+        t1 = time.perf_counter()
+        detections = detect(scan, self.detector_config)
+        self.tracks = self.tracker.update(detections, step.odometry_pose_world, step.truth.time_s)
+        t2 = time.perf_counter()
+        self._score(step.truth, detections, self.tracks)
+        self.lidar_s += t1 - t0
+        self.metrics_s += time.perf_counter() - t2
+        return Perceived(scan=scan, detections=detections, tracks=self.tracks)
+
+    def _score(self, truth, detections, tracks) -> None:
+        from twin.geometry import goal_from_world
+        from twin.perception.metrics import visible_fraction
+
+        n = len(self._ped_geom)
+        pose = truth.robot_pose_world
+        gt_robot = goal_from_world(truth.human_pos_world - pose[:2], np.full(n, pose[2])) if n else np.zeros((0, 2))
+        vis = visible_fraction(self.lidar.true_geom, self.lidar.angle_increment, self._ped_geom, gt_robot,
+                               float(self.scenario.human_radius[0])) if n else np.zeros(0)
+        self._metrics.add(dt_s=self.config.perception_period_s, det_pos_robot=detections.pos_robot,
+                          gt_pos_robot=gt_robot, visible_fraction=vis, tracks=tracks,
+                          gt_pos_world=truth.human_pos_world, gt_vel_world=truth.human_vel_world,
+                          robot_pos_world=pose[:2])
+
+    def navstate(self, step) -> NavState:
+        from twin.perception.estimate import estimate_navstate
+
+        return estimate_navstate(step.odometry_pose_world, step.odometry_vel_robot, self.scenario.robot_goal,
+                                 self.tracks, self.estimator_config)
+
+    def metrics(self) -> dict:
+        """Scalar metrics of the episode plus the raw counts and sums (so runs pool them exactly)."""
+        out = {k: v for k, v in self._metrics.summary().items() if not isinstance(v, dict)}
+        out["counts"] = dict(self._metrics.counts)
+        out["sums"] = dict(self._metrics.sums)
+        return out
+
+
 def make_estimator(config: LoopConfig):
     """The state estimator `config.perception` asks for."""
     if config.perception == "ground-truth":
         return GroundTruthEstimator(config)
-    raise ValueError("LoopConfig.perception='lidar' needs twin.perception (not available yet)")
+    return LidarEstimator(config)
 
 
 # ------------------------------------------------------------------------------------------------ records
@@ -385,12 +468,13 @@ class LoopTimers:
     """Wall-clock per stage, s, summed over episodes (for the benchmark's profile)."""
 
     def __init__(self) -> None:
-        self.physics = self.perception = self.policy = self.total = 0.0
+        self.physics = self.lidar = self.perception = self.metrics = self.policy = self.total = 0.0
         self.sim_s = 0.0
 
     def as_dict(self) -> dict:
-        return {"physics_s": self.physics, "perception_s": self.perception, "policy_s": self.policy,
-                "total_s": self.total, "sim_s": self.sim_s}
+        """Seconds per stage; perception excludes the LiDAR ray cast (lidar) and the ground-truth metrics."""
+        return {"physics_s": self.physics, "lidar_s": self.lidar, "perception_s": self.perception,
+                "metrics_s": self.metrics, "policy_s": self.policy, "total_s": self.total, "sim_s": self.sim_s}
 
 
 def run_episode(
@@ -432,7 +516,10 @@ def run_episode(
     frame_i = 0
     outcome = ONGOING
     failure = ""
+    ts = time.perf_counter()
     sensed = est.sense(world, out)
+    if timers is not None:
+        timers.perception += time.perf_counter() - ts
     if want_frames:
         _dispatch(observers, "on_frame", LoopFrame(
             seed=seed, episode=episode, tick=0, time_s=out.truth.time_s, policy_step=0, truth=out.truth,
@@ -561,6 +648,13 @@ def run_episode(
     if timers is not None:
         timers.total += time.perf_counter() - t_wall
         timers.sim_s += truth.time_s
+        # The estimator's own split of its sensing time: the ray cast and the metrics are not perception.
+        lidar_s, metrics_s = getattr(est, "lidar_s", 0.0), getattr(est, "metrics_s", 0.0)
+        timers.lidar += lidar_s
+        timers.metrics += metrics_s
+        timers.perception -= lidar_s + metrics_s
+        if hasattr(est, "lidar_s"):
+            est.lidar_s = est.metrics_s = 0.0
     _dispatch(observers, "on_episode_end", record)
     return record
 
@@ -606,10 +700,20 @@ def summarize_twin(records: Sequence[TwinEpisodeRecord], policy_period_s: float)
         "odometry_error_m": mean_ci([r.odometry_error_m for r in records]),
         "physics_failures": int(sum(bool(r.physics_failure) for r in records)),
     })
-    keys = sorted({k for r in records for k in r.perception_metrics})
+    keys = sorted({k for r in records for k, v in r.perception_metrics.items() if not isinstance(v, dict)})
     if keys:
+        from twin.perception.metrics import PerceptionMetrics
+
+        # Per-episode means with intervals, and the pooled ratios (sums over every scan of the run).
         out["perception"] = {k: mean_ci([float(r.perception_metrics[k]) for r in records
                                          if r.perception_metrics.get(k) is not None]) for k in keys}
+        pooled = PerceptionMetrics()
+        for r in records:
+            for k, v in r.perception_metrics.get("counts", {}).items():
+                pooled.counts[k] += v
+            for k, v in r.perception_metrics.get("sums", {}).items():
+                pooled.sums[k] += v
+        out["perception_pooled"] = {k: v for k, v in pooled.summary().items() if not isinstance(v, dict)}
     return out
 
 
