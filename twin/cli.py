@@ -192,6 +192,11 @@ def tune_gains_cmd(
                                "own)."),
     start: Path | None = typer.Option(None, help="Gains file to start from (trial 0); default: the shipped gains."),
     start_gains: str | None = typer.Option(None, help="Starting gains 'kp,ki,kff' instead of a file."),
+    reference: Path | None = typer.Option(None, help="Gains no criterion may be worse than (search constraints); "
+                                          "default: the shipped gains."),
+    no_reference: bool = typer.Option(False, help="No reference constraints: minimise the objective under the caps."),
+    holdout_seeds: str = typer.Option("1,2", help="Seeds the report re-scores tuned, start and reference gains on "
+                                      "('' for none)."),
     storage: Path | None = typer.Option(None, help="Optuna SQLite file (resumable); default: OUT with .optuna.db."),
     study_name: str = typer.Option("wheel_gains", help="Study name inside the storage."),
     seed: int = typer.Option(0, help="Seeds the sampler, the encoder noise and the crowd episode."),
@@ -239,23 +244,25 @@ def tune_gains_cmd(
         else:
             begin = load_gains(start or GAINS_FILE)
         check_start_in_space(config, begin)
+        ref_gains = None if no_reference else load_gains(reference or GAINS_FILE)
+        holdout = tuple(int(v) for v in holdout_seeds.split(",") if v.strip())
     except (ValueError, TypeError, OSError, KeyError) as exc:
         raise typer.BadParameter(str(exc)) from exc
     url = f"sqlite:///{storage.resolve()}"
     try:
-        result = tune(config, begin, trials=trials, storage=url, study_name=study_name, timeout_s=timeout,
-                      progress=progress)
+        result = tune(config, begin, reference=ref_gains, trials=trials, storage=url, study_name=study_name,
+                      timeout_s=timeout, progress=progress)
     except ValueError as exc:  # a stored study of another configuration
         raise typer.BadParameter(str(exc), param_hint="--storage") from exc
-    reference = load_gains(GAINS_FILE) if GAINS_FILE.exists() else None
-    payload = write_outputs(result, config, out, report, plot, reference, " ".join(["twin", *sys.argv[1:]]),
-                            url, study_name)
-    table = Table(title=f"gains: trial {result.selected_trial} of {result.trials} ({result.wall_s:.0f} s)")
+    payload = write_outputs(result, config, out, report, plot, " ".join(["twin", *sys.argv[1:]]), url, study_name,
+                            holdout_seeds=holdout)
+    table = Table(title=f"gains: trial {result.selected_trial} of {result.trials} ({result.wall_s:.0f} s)"
+                  + ("" if result.feasible else " - NO trial met every constraint"))
     table.add_column("criterion")
-    for name in ("start", "tuned") + (("shipped",) if reference is not None else ()):
+    for name in ("start", "tuned") + (("reference",) if ref_gains is not None else ()):
         table.add_column(name, justify="right")
     rows = [payload["start"]["score"], payload["tuned"]["score"]]
-    if reference is not None:
+    if ref_gains is not None:
         rows.append(payload["reference"]["score"])
     for key in ("tracking_error", "overshoot", "settling_time_s", "saturation_fraction", "objective"):
         table.add_row(key, *(f"{r[key]:.4g}" for r in rows))
@@ -352,6 +359,10 @@ def validate_cmd(
 
     if "torch" in sys.modules:  # the loop runs one action at a time: threads only add contention
         sys.modules["torch"].set_num_threads(1)
+    if getattr(pol, "batch_invariant", False):
+        # Padding a batch to 16 rows keeps rows bit-identical across batch sizes; the loop's batch is always
+        # one scene, so it would only cost time (1 ms of 2.4 per action at 20 humans).
+        pol.batch_invariant = False
     try:
         check_scenes(cfg, seed, range(episodes))
     except CrowdPlacementError as exc:
@@ -418,6 +429,83 @@ def _print_validation(summary: dict, title: str) -> None:
     if summary.get("physics_failures"):
         table.add_row("physics failures", str(summary["physics_failures"]), "")
     console.print(table)
+
+
+@app.command("render")
+def render_cmd(
+    out: Path = typer.Option(..., help="MP4 file to write."),
+    policy: str = typer.Option("orca", help="Registered policy name (see `twin policies`)."),
+    seed: int = typer.Option(0, help="Seed: the episode's scene, noise and latency draws (as in `twin validate`)."),
+    episode: int = typer.Option(0, min=0, help="Episode index k of the seed (the kinematic world's episode k)."),
+    camera: str = typer.Option("top", help="'top' (top-down over the scene) or 'chase' (behind the rover)."),
+    scenario: str = typer.Option("circle", help="'circle' or 'square' crossing."),
+    humans: int = typer.Option(5, min=0, help="Number of ORCA pedestrians."),
+    invisible: bool = typer.Option(False, "--invisible/--visible", help="Robot invisible to the pedestrians."),
+    perception: str = typer.Option("ground-truth", help="NavState source: 'lidar' or 'ground-truth'."),
+    wheels: str = typer.Option("rollers", help="'rollers' or 'fast'."),
+    device_profile: str = typer.Option("jetson-agx-orin", help="Action latency profile (see `twin validate`)."),
+    width: int = typer.Option(640, help="Frame width, pixels (even)."),
+    height: int = typer.Option(480, help="Frame height, pixels (even)."),
+    every: int = typer.Option(2, min=1, help="Keep every n-th 40 Hz loop frame (2: 20 fps, real time)."),
+    overlays: bool = typer.Option(True, help="Draw LiDAR, detections, tracks, goal and velocity arrows."),
+    lidar: str = typer.Option("hits", help="LiDAR overlay: 'hits', 'beams' or 'none'."),
+    rerun: Path | None = typer.Option(None, help="Also write a rerun recording (.rrd) of the episode here."),
+    nfe: int | None = typer.Option(None, min=1, help="Function evaluations per action (learned policies)."),
+    checkpoint: Path | None = typer.Option(None, help="Weights stem (.safetensors/.json) instead of the shipped ones."),
+) -> None:
+    """Render one closed-loop episode of a policy in the MuJoCo twin to an MP4 (offscreen, with overlays)."""
+    from policies.base import make_policy
+    from twin.crowd.scenarios import CrowdPlacementError, ScenarioConfig
+    from twin.latency import LatencyModel
+    from twin.loop import LoopConfig, check_scenes, make_estimator
+    from twin.paths import OutputPathError, check_output_file
+    from twin.viz.video import GLBackendError, VideoConfig, render_episode, select_backend
+
+    try:
+        check_output_file(out, suffixes=(".mp4",))
+    except OutputPathError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--out") from exc
+    if rerun is not None:
+        try:
+            check_output_file(rerun, suffixes=(".rrd",))
+        except OutputPathError as exc:
+            raise typer.BadParameter(str(exc), param_hint="--rerun") from exc
+    try:
+        vconf = VideoConfig(width=width, height=height, camera=camera, every=every, overlays=overlays, lidar=lidar)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--camera" if "camera" in str(exc) else None) from exc
+    options = {k: v for k, v in (("nfe", nfe), ("checkpoint", checkpoint)) if v is not None}
+    try:
+        cfg = LoopConfig(scenario=ScenarioConfig(kind=scenario, num_humans=humans), robot_visible=not invisible,
+                         wheels=wheels, perception=perception, latency=LatencyModel.parse(device_profile))
+        make_estimator(cfg)
+        pol = make_policy(policy, **options)
+        check_scenes(cfg, seed, [episode])
+    except CrowdPlacementError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--humans") from exc
+    except (ValueError, TypeError, OSError) as exc:
+        raise typer.BadParameter(str(exc)) from exc
+    try:
+        backend = select_backend()
+    except GLBackendError as exc:
+        raise typer.BadParameter(str(exc), param_hint="MUJOCO_GL") from exc
+    import sys
+
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(1)
+    observers = []
+    if rerun is not None:
+        from twin.viz.rerun_log import RerunRecorder
+
+        observers.append(RerunRecorder(rerun))
+    record, rec = render_episode(pol, cfg, seed=seed, episode=episode, out=out, config=vconf, observers=observers)
+    for o in observers:
+        o.close()
+    outcome = ("success" if record.success else "collision" if record.collision else "timeout" if record.timeout
+               else f"physics failure ({record.physics_failure})")
+    console.print(f"{policy} seed {seed} episode {episode}: {outcome} at {record.duration_s:.2f} s; "
+                  f"{rec.frames} frames ({width}x{height}, {camera}, {backend}) in {rec.render_s:.1f} s "
+                  f"({rec.frames / max(rec.render_s, 1e-9):.1f} fps) -> {out}" + (f", {rerun}" if rerun else ""))
 
 
 @app.command("policies")

@@ -547,10 +547,10 @@ def run_episode(
         else:
             skipped += 1
         t_before = j * period
-        step_path = 0.0
-        dmin = math.inf
+        # Ground truth at every perception tick of the step (start included): closest approach and path.
+        robot_xy = [out.truth.robot_pose_world[:2]]
+        human_xy = [out.truth.human_pos_world]
         for c in range(n_per_policy):
-            prev = out
             end = tick + k_tick
             tp = time.perf_counter()
             if pending is not None and pending.activation_tick <= end:
@@ -576,16 +576,8 @@ def run_episode(
             if timers is not None:
                 timers.perception += time.perf_counter() - tq
             truth = out.truth
-            step_path += float(np.linalg.norm(truth.robot_pose_world[:2] - prev.truth.robot_pose_world[:2]))
-            if len(sc.human_radius):
-                p0, p1 = prev.truth, truth
-                span = p1.time_s - p0.time_s
-                d = closest_approach(
-                    p0.robot_pose_world[None, :2], ((p1.robot_pose_world[:2] - p0.robot_pose_world[:2]) / span)[None],
-                    p0.human_pos_world[None], ((p1.human_pos_world - p0.human_pos_world) / span)[None],
-                    sc.human_radius[None], sc.robot_radius, span,
-                )
-                dmin = min(dmin, float(d[0]))
+            robot_xy.append(truth.robot_pose_world[:2])
+            human_xy.append(truth.human_pos_world)
             contact_ticks += any(ct.kind == "rover_pedestrian" for ct in out.contacts)
             err = truth.robot_vel_world[:2] - cmd_vel
             track_sq += float(err @ err)
@@ -609,6 +601,15 @@ def run_episode(
                     deadline_miss=last_miss, policy_step_end=True, outcome=outcome_name))
             break
         truth = out.truth
+        rxy, hxy = np.asarray(robot_xy), np.asarray(human_xy)
+        step_path = float(np.linalg.norm(np.diff(rxy, axis=0), axis=1).sum())
+        dmin = math.inf
+        if len(sc.human_radius):
+            # CrowdNav's segment test on each perception interval (straight lines between 40 Hz samples).
+            span = config.perception_period_s
+            d = closest_approach(rxy[:-1], np.diff(rxy, axis=0) / span, hxy[:-1], np.diff(hxy, axis=0) / span,
+                                 np.broadcast_to(sc.human_radius, hxy[:-1].shape[:2]), sc.robot_radius, span)
+            dmin = float(d.min())
         goal_dist = float(np.linalg.norm(truth.robot_pose_world[:2] - sc.robot_goal))
         o, r, disc = step_outcome(rules, np.array([t_before]), np.array([dmin]), np.array([goal_dist]),
                                   sc.robot_radius)
