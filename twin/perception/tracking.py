@@ -20,8 +20,11 @@ then:
 * *Birth*: a detection left over starts a tentative track at its position with zero velocity and
   ``init_vel_std_m_s`` of velocity uncertainty.
 * *Confirmation*: after ``confirm_hits`` matched scans. A tentative track that misses a scan dies.
-* *Coasting*: a confirmed track without a detection keeps predicting (constant velocity) and dies
-  after ``max_coast_s`` without one, which carries identities through short occlusions.
+* *Coasting*: a confirmed track without a detection keeps predicting (constant velocity), which
+  carries identities through occlusions. It dies after ``max_coast_s`` without a detection, or
+  sooner when the scan (passed to ``update``) shows its place empty: ``max_seen_empty_scans``
+  scans in a row whose beams at its bearing reach past its predicted centre (negative evidence; a
+  person hidden behind another, or outside the field of view, is not disproved and keeps coasting).
 * *Duplicates*: of two tracks closer than ``merge_dist_m`` the younger is removed.
 
 Filter: state (x, y, vx, vy); white-acceleration process noise of spectral density
@@ -37,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from twin.contracts import Detections, Tracks
+from twin.contracts import Detections, LaserScan, Tracks
 from twin.validation import require_int, require_positive
 
 _BIG = 1e9
@@ -47,7 +50,7 @@ _BIG = 1e9
 class TrackerConfig:
     """Filter, gating and track-life settings (SI units)."""
 
-    accel_std_m_s2: float = 2.0
+    accel_std_m_s2: float = 0.5
     meas_std_m: float = 0.04
     #: Measurement noise of a partial silhouette (``Detections.partial``): its centre slides with the occluder.
     partial_meas_std_m: float = 0.3
@@ -55,13 +58,18 @@ class TrackerConfig:
     gate_chi2: float = 13.8  # 99.9% of a 2-dof chi-square
     gate_m: float = 1.0
     confirm_hits: int = 3
-    max_coast_s: float = 1.0
+    #: Longest coast of a confirmed track that the scan cannot disprove (occluded, out of view).
+    max_coast_s: float = 2.0
+    #: Scans in a row in which the beams at a coasting track's bearing pass behind its predicted
+    #: position (the place is visibly empty) before the track is dropped.
+    max_seen_empty_scans: int = 3
     merge_dist_m: float = 0.3
 
     def __post_init__(self) -> None:
         require_positive(self, "accel_std_m_s2", "meas_std_m", "partial_meas_std_m", "init_vel_std_m_s",
                          "gate_chi2", "gate_m", "max_coast_s", "merge_dist_m")
         require_int(self, "confirm_hits", minimum=1)
+        require_int(self, "max_seen_empty_scans", minimum=1)
 
 
 class Tracker:
@@ -78,6 +86,7 @@ class Tracker:
         self._hits = np.zeros(0, np.int64)
         self._born = np.zeros(0)
         self._last_hit = np.zeros(0)
+        self._empty = np.zeros(0, np.int64)
         self._confirmed = np.zeros(0, bool)
         self._time: float | None = None
         self._next_id = 0
@@ -127,8 +136,13 @@ class Tracker:
 
     # -- update -----------------------------------------------------------------------------------------
 
-    def update(self, detections: Detections, robot_pose_world: np.ndarray, time_s: float) -> Tracks:
-        """Fold one scan's detections in; return all live tracks (see the module docstring)."""
+    def update(self, detections: Detections, robot_pose_world: np.ndarray, time_s: float,
+               scan: LaserScan | None = None) -> Tracks:
+        """Fold one scan's detections in; return all live tracks (see the module docstring).
+
+        With `scan` (the scan the detections came from), a coasting track whose place the scan
+        sees through is dropped after ``max_seen_empty_scans``; without it, only ``max_coast_s`` applies.
+        """
         cfg = self.config
         time_s = float(time_s)
         if self._time is not None:
@@ -170,16 +184,39 @@ class Tracker:
                 self._correct(rows, z[cols], s_inv[rows, cols])
                 self._hits[rows] += 1
                 self._last_hit[rows] = time_s
-        # Track life: confirm, drop tentative misses and stale coasts.
+        # Track life: confirm, drop tentative misses, stale coasts and visibly empty places.
         self._confirmed |= self._hits >= cfg.confirm_hits
+        self._empty[matched_trk] = 0
+        if scan is not None:
+            coasting = np.flatnonzero(~matched_trk & self._confirmed)
+            if coasting.size:
+                empty = self._seen_through(scan, coasting, x0, y0, c, s)
+                self._empty[coasting] = np.where(empty, self._empty[coasting] + 1, 0)
         alive = np.where(self._confirmed, time_s - self._last_hit <= cfg.max_coast_s, matched_trk)
+        alive &= self._empty < cfg.max_seen_empty_scans
         self._keep(alive)
         self._birth(z[~matched_det], time_s)
         self._merge()
         return self.tracks()
 
+    def _seen_through(self, scan: LaserScan, rows: np.ndarray, x0: float, y0: float, c: float, s: float
+                      ) -> np.ndarray:
+        """For tracks `rows`: do the three beams nearest their bearing all reach past their centre?
+
+        A person there would stop them about one radius short of it; a dropped beam (nan) is no evidence.
+        """
+        dx, dy = self._x[rows, 0] - x0, self._x[rows, 1] - y0
+        xr, yr = c * dx + s * dy, -s * dx + c * dy
+        dist = np.hypot(xr, yr)
+        n = len(scan.ranges)
+        i = np.rint((np.arctan2(yr, xr) - scan.angle_min) / scan.angle_increment).astype(np.int64)
+        in_view = (i >= 1) & (i <= n - 2)
+        r = scan.ranges[np.clip(i, 1, n - 2)[:, None] + np.arange(-1, 2)].astype(np.float64)
+        r[np.isnan(r)] = -np.inf
+        return in_view & (r > dist[:, None]).all(axis=1)
+
     def _keep(self, mask: np.ndarray) -> None:
-        for name in ("_x", "_p", "_ids", "_hits", "_born", "_last_hit", "_confirmed"):
+        for name in ("_x", "_p", "_ids", "_hits", "_born", "_last_hit", "_confirmed", "_empty"):
             setattr(self, name, getattr(self, name)[mask])
 
     def _birth(self, z: np.ndarray, time_s: float) -> None:
@@ -200,6 +237,7 @@ class Tracker:
         self._hits = np.concatenate([self._hits, np.ones(k, np.int64)])
         self._born = np.concatenate([self._born, np.full(k, time_s)])
         self._last_hit = np.concatenate([self._last_hit, np.full(k, time_s)])
+        self._empty = np.concatenate([self._empty, np.zeros(k, np.int64)])
         self._confirmed = np.concatenate([self._confirmed, np.full(k, self.config.confirm_hits <= 1)])
 
     def _merge(self) -> None:
