@@ -45,7 +45,7 @@ class MetricsLog:
 
     def append(self, row: dict) -> None:
         header = self.header()
-        if not header or any(k not in header for k in row):
+        if not header or any(k not in header for k in row) or self._torn():
             # New columns (a phase starts logging new values): rewrite with the union of columns.
             old = self.rows()
             header = header + [k for k in row if k not in header]
@@ -72,8 +72,12 @@ class MetricsLog:
         return dropped
 
     def _torn(self) -> bool:
-        text = self.path.read_text()
-        return bool(text) and not text.endswith("\n")
+        """Whether the file ends inside a line (a write was killed): the next append rewrites it first."""
+        if not self.path.is_file() or self.path.stat().st_size == 0:
+            return False
+        with open(self.path, "rb") as f:
+            f.seek(-1, 2)
+            return f.read(1) != b"\n"
 
     def _rewrite(self, rows: list[dict], header: list[str]) -> None:
         buf = io.StringIO()

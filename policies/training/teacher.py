@@ -181,6 +181,8 @@ class Args:
     """episodes per visibility of the final evaluation written into the shipped JSON"""
     final_eval_seed: int = 0
     """first seed of the final evaluation (the test seeds)"""
+    eval_nfe: int = 100
+    """DDPM steps of the periodic and final evaluations (the paper's NFE 100; --smoke: 5)"""
 
     online_updates: int = 0
     """stop the online phase after this many online updates (0: run until --max-minutes); a budget that
@@ -202,7 +204,7 @@ class Args:
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"Args.{name} must be positive, got {getattr(self, name)}")
         for name in ("num_envs", "demo_envs", "buffer_size", "n_step", "batch_size", "collect_nfe", "eval_episodes",
-                     "final_eval_episodes", "updates_per_step"):
+                     "final_eval_episodes", "updates_per_step", "eval_nfe"):
             if getattr(self, name) < 1:
                 raise ValueError(f"Args.{name} must be >= 1, got {getattr(self, name)}")
         for name in ("demo_episodes", "bc_updates", "critic_updates", "online_updates", "actor_starts_updates",
@@ -229,6 +231,7 @@ class Args:
             self.batch_size = min(self.batch_size, 32)
             self.buffer_size = min(self.buffer_size, 5000)
             self.collect_nfe = min(self.collect_nfe, 5)
+            self.eval_nfe = min(self.eval_nfe, 5)
             self.eval_episodes = min(self.eval_episodes, 4)
             self.final_eval_episodes = min(self.final_eval_episodes, 4)
             if not self.online_updates:  # a budget by updates (tests) keeps the wall-clock budget
@@ -564,7 +567,7 @@ class TeacherRun:
         row: dict = {"minutes": round(self.minutes(), 3), "updates": self.c.updates, "episodes": self.c.episodes,
                      "env_steps": self.c.env_steps}
         row.update(evaluate_actor(self.learner.shipped_actor, a.cells(a.eval_cells), episodes=a.eval_episodes,
-                                  seed=a.eval_seed, action_space=a.action_space))
+                                  seed=a.eval_seed, action_space=a.action_space, nfe=a.eval_nfe))
         row["eval_s"] = round(time.monotonic() - t0, 1)
         self.evals.append(row)
         if self.best.offer(selection_score(row)):
@@ -624,15 +627,15 @@ def orca_reference(args: Args, path: Path) -> None:
 
 def final_evaluation(actor: Actor, args: Args) -> dict:
     """The shipped numbers: each final evaluation cell (default: the training scenario), visible and
-    invisible, NFE 100, from seed ``final_eval_seed`` (the test seeds)."""
+    invisible, DDPM with ``eval_nfe`` steps, from seed ``final_eval_seed`` (the test seeds)."""
     out = {}
     for cell in args.cells(args.final_eval_cells):
         for vis in ("visible", "invisible"):
-            out[f"{cell.kind}_{cell.num_humans}_{vis}_nfe100_ddpm"] = {
+            out[f"{cell.kind}_{cell.num_humans}_{vis}_nfe{args.eval_nfe}_ddpm"] = {
                 "episodes": args.final_eval_episodes, "seed": args.final_eval_seed,
                 **evaluate_teacher(actor, kind=cell.kind, num_humans=cell.num_humans, visibility=vis,
                                    episodes=args.final_eval_episodes, seed=args.final_eval_seed, progress=True,
-                                   action_space=args.action_space),
+                                   action_space=args.action_space, nfe=args.eval_nfe),
             }
     return out
 

@@ -28,7 +28,7 @@ def test_smoke_run_writes_a_loadable_teacher_and_resumes(tmp_path):
     meta = policy.metadata
     assert meta["training"]["updates"] > 0 and meta["training"]["episodes"] > 0
     assert "scripts/train_teacher.py --smoke" in meta["command"]
-    assert set(meta["evaluation"]) == {"circle_5_visible_nfe100_ddpm", "circle_5_invisible_nfe100_ddpm"}
+    assert set(meta["evaluation"]) == {"circle_5_visible_nfe5_ddpm", "circle_5_invisible_nfe5_ddpm"}  # --smoke: NFE 5
     actions = policy.act(random_state(4, 5, np.random.default_rng(0)), generator=np.random.default_rng(1))
     assert actions.shape == (4, 2) and np.all(np.isfinite(actions))
     # A second invocation finds the finished run and only re-exports it.
