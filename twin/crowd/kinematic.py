@@ -31,7 +31,6 @@ from typing import Literal
 import numpy as np
 from numba import njit
 
-from twin import constants as C
 from twin.contracts import NavState
 from twin.crowd.humans import HumanModel
 from twin.crowd.orca import orca_scene, scratch
@@ -46,7 +45,7 @@ from twin.crowd.scenarios import (
 )
 from twin.episode import COLLISION, SUCCESS, TIMEOUT, EpisodeRecord, EpisodeRules
 from twin.navstate import build_navstate
-from twin.validation import require_choice, require_in_range, require_int, require_positive
+from twin.validation import require_choice, require_int
 
 __all__ = ["EpisodeRecord", "KinematicWorld", "WorldConfig", "WorldState"]
 
@@ -63,17 +62,8 @@ class WorldConfig:
     visibility: Literal["visible", "invisible", "mixed"] = "visible"
     num_envs: int = 1
     autoreset: bool = True
-    time_step_s: float = C.CROWD_STEP_S
-    time_limit_s: float = C.TIME_LIMIT_S
-    #: CrowdNav times out at global_time >= time_limit - 1 (24 s); set 0 for a plain 25 s limit.
-    timeout_margin_s: float = C.TIMEOUT_MARGIN_S
-    v_pref_mps: float = C.ROBOT_V_PREF_MPS
-    discomfort_dist_m: float = C.DISCOMFORT_DIST_M
-    collision_reward: float = C.COLLISION_REWARD
-    success_reward: float = C.SUCCESS_REWARD
-    #: Discomfort reward is (d - discomfort_dist) * factor, i.e. -0.1 + d/2 with the defaults (eq. 1).
-    discomfort_factor: float = C.DISCOMFORT_FACTOR
-    gamma: float = C.GAMMA
+    #: Timing, reward (eq. 1), outcome order and discount: the shared episode rules.
+    rules: EpisodeRules = field(default_factory=EpisodeRules)
     humans: HumanModel = field(default_factory=HumanModel)
     #: Padded number of human slots in NavState (default: the scenario's number of humans).
     max_humans: int | None = None
@@ -81,23 +71,22 @@ class WorldConfig:
     def __post_init__(self) -> None:
         require_choice(self, "visibility", ("visible", "invisible", "mixed"))
         require_int(self, "num_envs", minimum=1)
-        require_positive(self, "time_step_s", "time_limit_s", "v_pref_mps")
-        require_in_range(self, "gamma", 0.0, 1.0, low_open=True)
-        _ = self.rules  # validates the remaining episode-rule fields
+        if not isinstance(self.rules, EpisodeRules):
+            raise ValueError(f"WorldConfig.rules must be an EpisodeRules, got {type(self.rules).__name__}")
         if self.max_humans is not None and self.max_humans < self.scenario.num_humans:
             raise ValueError(
                 f"WorldConfig.max_humans={self.max_humans} is below scenario.num_humans={self.scenario.num_humans}"
             )
 
     @property
-    def rules(self) -> EpisodeRules:
-        """The episode rules (outcome order, reward, discount) this world scores by."""
-        return EpisodeRules(
-            time_step_s=self.time_step_s, time_limit_s=self.time_limit_s, timeout_margin_s=self.timeout_margin_s,
-            v_pref_mps=self.v_pref_mps, discomfort_dist_m=self.discomfort_dist_m,
-            collision_reward=self.collision_reward, success_reward=self.success_reward,
-            discomfort_factor=self.discomfort_factor, gamma=self.gamma,
-        )
+    def time_step_s(self) -> float:
+        """The world's step, s (``rules.time_step_s``, CrowdNav's 0.25 s)."""
+        return self.rules.time_step_s
+
+    @property
+    def v_pref_mps(self) -> float:
+        """The robot's preferred (= maximum) speed, m/s (``rules.v_pref_mps``)."""
+        return self.rules.v_pref_mps
 
     @property
     def step_discount(self) -> float:
@@ -203,8 +192,8 @@ class KinematicWorld:
             self.robot_pos, self.robot_vel, self.robot_goal, self.human_pos, self.human_vel, self.human_goal,
             self.human_radius, float(self.robot_radius), self.robot_visible, active, self.time_s, self.steps, act,
             self._ret, self._disc_steps, self._min_dist, self._path,
-            cfg.time_step_s, cfg.rules.timeout_at_s, cfg.discomfort_dist_m,
-            cfg.collision_reward, cfg.success_reward, cfg.discomfort_factor, cfg.step_discount,
+            cfg.time_step_s, cfg.rules.timeout_at_s, cfg.rules.discomfort_dist_m,
+            cfg.rules.collision_reward, cfg.rules.success_reward, cfg.rules.discomfort_factor, cfg.step_discount,
             hm.time_step_s, hm.neighbor_dist_m, hm.max_neighbors, hm.time_horizon_s, hm.radius_padding_m,
             hm.max_speed_mps, hm.slowdown_dist_m, reward, outcome, discomfort,
         )
