@@ -52,7 +52,8 @@ def _kill_at_random_point(policy: str, out, sig: int, rng: np.random.Generator, 
                              "--out", str(out), *(["--resume"] if resume else [])],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     # Before the last chunk, so that the kill lands mid-run even on a fast machine.
-    target = int(rng.integers(len(_journal_ids(out)) + 1, EPISODES - 24))
+    low = len(_journal_ids(out)) + 1
+    target = int(rng.integers(low, max(low + 1, EPISODES - 24)))
     deadline = time.monotonic() + 120
     while proc.poll() is None and len(_journal_ids(out)) < target and time.monotonic() < deadline:
         time.sleep(0.005)
