@@ -11,7 +11,8 @@ from twin.rover.tuning import CRITERIA, GainRig, TuningConfig, tune, with_design
 optuna = pytest.importorskip("optuna")
 
 #: Short drives on the capsule wheels: the same code paths as the defaults, a fraction of the time.
-SHORT = TuningConfig(wheels="fast", step_hold_s=0.4, figure_eight_s=2.0, episode_s=2.0, episode_humans=1)
+SHORT = TuningConfig(wheels="fast", step_hold_s=0.4, figure_eight_s=2.0, episode_s=2.0, episode_humans=1,
+                     max_overshoot=1.0)
 SLUGGISH = WheelGains(kp_nm_s_per_rad=0.1, ki_nm_per_rad=1.0, kff_nm_s_per_rad=0.0)
 
 
@@ -44,18 +45,32 @@ def test_saturation_counts_motor_limit_steps(rig):
 
 def test_study_is_resumable_and_selection_never_regresses(tmp_path):
     url = f"sqlite:///{tmp_path / 'study.db'}"
-    first = tune(SHORT, SLUGGISH, trials=4, storage=url, progress=False)
+    # The start is its own reference: whatever the search finds may not be worse on any criterion.
+    first = tune(SHORT, SLUGGISH, reference=SLUGGISH, trials=4, storage=url, progress=False)
     assert first.trials == 4 and first.trials_run_now == 4
-    again = tune(SHORT, SLUGGISH, trials=7, storage=url, progress=False)
+    again = tune(SHORT, SLUGGISH, reference=SLUGGISH, trials=7, storage=url, progress=False)
     assert again.trials == 7 and again.trials_run_now == 3
     study = optuna.load_study(study_name="wheel_gains", storage=url)
     assert study.trials[0].params == {"kp": 0.1, "ki": 1.0, "kff": 0.0}  # trial 0: the starting gains
     assert len({tuple(sorted(t.params.items())) for t in study.trials}) == 7  # a resume does not replay proposals
     for c in CRITERIA:
         assert getattr(again.score, c) <= getattr(again.start_score, c)
-    assert again.score.objective <= again.start_score.objective
+    assert again.feasible and again.score.objective <= again.start_score.objective
     with pytest.raises(ValueError, match="another tuning configuration"):
-        tune(TuningConfig(wheels="fast", seed=1), SLUGGISH, trials=8, storage=url, progress=False)
+        tune(TuningConfig(wheels="fast", seed=1), SLUGGISH, reference=SLUGGISH, trials=8, storage=url, progress=False)
+    with pytest.raises(ValueError, match="other reference gains"):
+        tune(SHORT, SLUGGISH, reference=None, trials=8, storage=url, progress=False)
+
+
+def test_reference_constraints_mark_worse_trials_infeasible(tmp_path):
+    shipped = load_gains(GAINS_FILE)
+    res = tune(SHORT, SLUGGISH, reference=shipped, trials=3, storage=f"sqlite:///{tmp_path / 's.db'}",
+               progress=False)
+    start = next(h for h in res.history if h["trial"] == 0)
+    assert not start["feasible"]  # the sluggish start is worse than the shipped gains somewhere
+    if res.feasible:
+        for c in CRITERIA:
+            assert getattr(res.score, c) <= getattr(res.reference_score, c)
 
 
 def test_same_seed_same_study(tmp_path):
@@ -76,13 +91,14 @@ def test_cli_writes_gains_report_plot_and_refuses_bad_input(tmp_path):
     runner = CliRunner()
     out = tmp_path / "gains.json"
     res = runner.invoke(app, ["tune-gains", "--out", str(out), "--trials", "2", "--wheels", "fast", "--humans", "0",
-                              "--start-gains", "0.1,1.0,0", "--no-progress"])
+                              "--start-gains", "0.1,1.0,0", "--no-progress", "--holdout-seeds", "1"])
     assert res.exit_code == 0, res.output
     gains = load_gains(out)
     report = json.loads(out.with_suffix(".report.json").read_text())
     assert report["trials"] == 2 and report["start"]["gains"]["kp_nm_s_per_rad"] == 0.1
     assert report["tuned"]["gains"]["kp_nm_s_per_rad"] == gains.kp_nm_s_per_rad
     assert "reference" in report and out.with_suffix(".png").stat().st_size > 10_000
+    assert set(report["holdout_seeds"]["1"]) >= {"tuned", "start", "reference"}
     assert json.loads(out.read_text())["provenance"]["source"] == "twin tune-gains"
     for args in (["--out", str(GAINS_FILE)], ["--out", "/proc/no/such.json"],
                  ["--out", str(out), "--design", "nope=1"], ["--out", str(out), "--start-gains", "9,1,0"]):

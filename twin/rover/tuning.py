@@ -307,20 +307,21 @@ class _PhysicsFailed(RuntimeError):
 
 @dataclass(frozen=True, kw_only=True)
 class TuningResult:
-    """Selected gains, their score, the starting gains' score, and the study's bookkeeping."""
+    """Selected gains and their score, the starting and reference gains' scores, the study's bookkeeping."""
 
     gains: WheelGains
     score: GainScore
     start_gains: WheelGains
     start_score: GainScore
+    reference_gains: WheelGains | None
+    reference_score: GainScore | None
+    #: True when the selected trial meets every constraint (caps, and no criterion worse than the reference).
+    feasible: bool
     trials: int
     trials_run_now: int
     selected_trial: int
     wall_s: float
     history: list[dict]
-
-    def improved(self) -> bool:
-        return self.selected_trial != 0
 
 
 def _gains_of(params: dict) -> WheelGains:
@@ -341,14 +342,29 @@ def check_start_in_space(config: TuningConfig, gains: WheelGains) -> None:
             raise ValueError(f"starting gain {name}={value} lies outside the search range [{low}, {high}]")
 
 
+def constraint_values(config: TuningConfig, score: GainScore, reference: GainScore | None) -> dict[str, float]:
+    """Optuna constraints of a score (feasible when every value <= 0): the caps, no physics failure, and,
+    with a reference, each criterion no worse than the reference's (in units of its objective scale)."""
+    out = {"overshoot_cap": score.overshoot - config.max_overshoot,
+           "saturation_cap": score.saturation_fraction - config.max_saturation,
+           "physics_failure": 1.0 if score.physics_failure is not None else -1.0}
+    if reference is not None:
+        scales = {"tracking_error": config.scale_tracking, "overshoot": config.scale_overshoot,
+                  "settling_time_s": config.scale_settling_s, "saturation_fraction": config.scale_saturation}
+        for c in CRITERIA:
+            out[f"{c}_vs_reference"] = (getattr(score, c) - getattr(reference, c)) / scales[c]
+    return out
+
+
 def _constraints(trial) -> tuple[float, ...]:
-    return tuple(trial.user_attrs.get("constraints", (1.0, 1.0, 1.0)))
+    return tuple(trial.user_attrs.get("constraints", {"missing": 1.0}).values())
 
 
 def tune(
     config: TuningConfig,
     start: WheelGains,
     *,
+    reference: WheelGains | None = None,
     trials: int = 150,
     storage: str | None = None,
     study_name: str = "wheel_gains",
@@ -357,10 +373,13 @@ def tune(
 ) -> TuningResult:
     """Search the gains with Optuna's TPE sampler (seeded) until the study holds `trials` finished trials.
 
-    `storage` (e.g. ``sqlite:///study.db``) makes the study resumable: rerunning with the same
-    storage and name continues it (the TuningConfig must match the stored one). The sampler is
-    seeded with ``config.seed`` plus the number of stored trials, so a resumed run does not
-    replay the proposals of the first.
+    Trial 0 is `start`. With `reference` (e.g. the shipped gains) every criterion no worse than
+    the reference's is a constraint, so the selected gains (the feasible trial of lowest objective)
+    beat or match the reference on each criterion; when no trial is feasible the lowest objective
+    is returned with ``feasible=False``. `storage` (e.g. ``sqlite:///study.db``) makes the study
+    resumable: rerunning with the same storage and name continues it (config, start and reference
+    must match the stored ones). The sampler is seeded with ``config.seed`` plus the number of
+    stored trials, so a resumed run does not replay the proposals of the first.
     """
     import optuna  # optional dependency: the `tune` extra
 
@@ -368,27 +387,27 @@ def tune(
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     t0 = time.perf_counter()
     study = optuna.create_study(study_name=study_name, storage=storage, direction="minimize", load_if_exists=True)
-    digest = config.digest()
-    stored = study.user_attrs.get("config_digest")
-    if stored is None:
-        study.set_user_attr("config_digest", digest)
-        study.set_user_attr("config", config.to_dict())
-        study.set_user_attr("start_gains", asdict(start))
-    elif stored != digest:
-        raise ValueError(f"study {study_name!r} in {storage} was made with another tuning configuration "
-                         f"({stored} != {digest}); use another --study-name or storage")
-    elif study.user_attrs.get("start_gains") != asdict(start):
-        raise ValueError(f"study {study_name!r} in {storage} started from other gains "
-                         f"{study.user_attrs.get('start_gains')}; use another --study-name or storage")
+    identity = {"config_digest": config.digest(), "start_gains": asdict(start),
+                "reference_gains": None if reference is None else asdict(reference)}
+    if "config_digest" not in study.user_attrs:
+        for key, value in {**identity, "config": config.to_dict()}.items():
+            study.set_user_attr(key, value)
+    else:
+        for key, value in identity.items():
+            if study.user_attrs.get(key) != value:
+                what = {"config_digest": "another tuning configuration", "start_gains": "other starting gains",
+                        "reference_gains": "other reference gains"}[key]
+                raise ValueError(f"study {study_name!r} in {storage} was made with {what} "
+                                 f"({study.user_attrs.get(key)} != {value}); use another --study-name or storage")
     finished = [t for t in study.trials if t.state.is_finished()]
     # Optuna >= 5 takes constraints from the trial itself; older versions from constraints_func.
     new_api = hasattr(optuna.trial.Trial, "set_constraint")
-    sampler = optuna.samplers.TPESampler(seed=config.seed + len(finished), multivariate=True, n_startup_trials=15,
-                                         constraints_func=None if new_api else _constraints)
-    study.sampler = sampler
+    study.sampler = optuna.samplers.TPESampler(seed=config.seed + len(finished), multivariate=True,
+                                               n_startup_trials=15, constraints_func=None if new_api else _constraints)
     if not study.trials:
         study.enqueue_trial(_params_of(start))
     rig = GainRig(config)
+    ref_score = rig.score(reference)[0] if reference is not None else None
 
     def objective(trial) -> float:
         params = {
@@ -397,31 +416,26 @@ def tune(
             "kff": trial.suggest_float("kff", *config.kff_range),
         }
         score, _ = rig.score(_gains_of(params))
-        failed = score.physics_failure is not None
+        constraints = constraint_values(config, score, ref_score)
         trial.set_user_attr("criteria", score.criteria())
         trial.set_user_attr("physics_failure", score.physics_failure)
-        constraints = {"overshoot": score.overshoot - config.max_overshoot,
-                       "saturation": score.saturation_fraction - config.max_saturation,
-                       "physics_failure": 1.0 if failed else -1.0}
-        trial.set_user_attr("constraints", tuple(constraints.values()))
+        trial.set_user_attr("constraints", constraints)
         if new_api:
             for key, value in constraints.items():
                 trial.set_constraint(key, value)
-        return 1e6 if failed else score.objective
+        return 1e6 if score.physics_failure is not None else score.objective
 
     remaining = max(0, trials - len(finished))
     run_now = 0
     if remaining:
         bar = _progress_bar(progress, remaining)
         try:
-            def tick(_study, _trial):
-                bar.update(1)
-
-            study.optimize(objective, n_trials=remaining, timeout=timeout_s, callbacks=[tick], gc_after_trial=False)
+            study.optimize(objective, n_trials=remaining, timeout=timeout_s, callbacks=[lambda *_: bar.update(1)],
+                           gc_after_trial=False)
             run_now = sum(t.state.is_finished() for t in study.trials) - len(finished)
         finally:
             bar.close()
-    return _select(study, config, start, rig, run_now, time.perf_counter() - t0)
+    return _select(study, start, reference, ref_score, rig, run_now, time.perf_counter() - t0)
 
 
 def _progress_bar(enabled: bool, total: int):
@@ -430,29 +444,28 @@ def _progress_bar(enabled: bool, total: int):
     return tqdm(total=total, desc="tuning gains", unit="trial", disable=not enabled)
 
 
-def _select(study, config: TuningConfig, start: WheelGains, rig: GainRig, run_now: int, wall_s: float) -> TuningResult:
+def _select(study, start: WheelGains, reference: WheelGains | None, ref_score: GainScore | None, rig: GainRig,
+            run_now: int, wall_s: float) -> TuningResult:
     import optuna
 
     done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
-    first = min(done, key=lambda t: t.number)
-    if first.number != 0:
+    if not done or min(t.number for t in done) != 0:
         raise RuntimeError("the study's trial 0 (the starting gains) did not complete")
-    ref = first.user_attrs["criteria"]
-    best, best_value = first, first.value
-    for t in done:
-        crit = t.user_attrs["criteria"]
-        feasible = all(v <= 0 for v in t.user_attrs["constraints"])
-        if feasible and all(crit[c] <= ref[c] for c in CRITERIA) and t.value < best_value:
-            best, best_value = t, t.value
+
+    def feasible(t) -> bool:
+        return all(v <= 0 for v in t.user_attrs["constraints"].values())
+
+    ok = [t for t in done if feasible(t)]
+    best = min(ok or done, key=lambda t: (t.value, t.number))
     gains = _gains_of(best.params)
-    # Re-score both with the same rig: the scores are deterministic, and the re-run gives the details.
+    # Re-score with the same rig: the scores are deterministic, and the re-run gives the details.
     score, _ = rig.score(gains)
     start_score, _ = rig.score(start)
-    history = [{"trial": t.number, "value": t.value, **t.params, **t.user_attrs["criteria"],
-                "feasible": all(v <= 0 for v in t.user_attrs["constraints"])} for t in done]
+    history = [{"trial": t.number, "value": t.value, **t.params, **t.user_attrs["criteria"], "feasible": feasible(t)}
+               for t in done]
     return TuningResult(gains=gains, score=score, start_gains=start, start_score=start_score,
-                        trials=len(done), trials_run_now=run_now, selected_trial=best.number, wall_s=wall_s,
-                        history=history)
+                        reference_gains=reference, reference_score=ref_score, feasible=bool(ok), trials=len(done),
+                        trials_run_now=run_now, selected_trial=best.number, wall_s=wall_s, history=history)
 
 
 # -- report ---------------------------------------------------------------------------------------------------
@@ -538,7 +551,7 @@ def _commit() -> str | None:
 
 
 def write_outputs(result: TuningResult, config: TuningConfig, out: Path, report: Path, plot: Path | None,
-                  reference: WheelGains | None, command: str, storage: str | None, study_name: str) -> dict:
+                  command: str, storage: str | None, study_name: str, holdout_seeds: tuple[int, ...] = ()) -> dict:
     """Write the gains file (provenance inside), a JSON report and the before/after plot; return the report."""
     from twin.eval.runner import machine_info
     from twin.rover.controller import save_gains
@@ -553,16 +566,28 @@ def write_outputs(result: TuningResult, config: TuningConfig, out: Path, report:
     payload = {
         "command": command, "commit": _commit(), "config": config.to_dict(), "config_digest": config.digest(),
         "storage": storage, "study_name": study_name, "trials": result.trials, "trials_run_now": result.trials_run_now,
-        "selected_trial": result.selected_trial, "wall_s": result.wall_s,
+        "selected_trial": result.selected_trial, "feasible": result.feasible, "wall_s": result.wall_s,
         "start": {"gains": asdict(result.start_gains), "score": result.start_score.as_dict()},
         "tuned": {"gains": asdict(result.gains), "score": result.score.as_dict()},
         "tuned_vs_start": compare(result.score, result.start_score),
         "machine": machine_info(),
     }
-    if reference is not None:
-        ref_score, _ = GainRig(config).score(reference)
-        payload["reference"] = {"gains": asdict(reference), "score": ref_score.as_dict()}
-        payload["tuned_vs_reference"] = compare(result.score, ref_score)
+    if result.reference_gains is not None:
+        payload["reference"] = {"gains": asdict(result.reference_gains), "score": result.reference_score.as_dict()}
+        payload["tuned_vs_reference"] = compare(result.score, result.reference_score)
+    # The same comparison on seeds the search never saw (other encoder noise, another crowd episode):
+    # differences below the spread between seeds are not improvements.
+    holdout = {}
+    for s in holdout_seeds:
+        rig = GainRig(replace(config, seed=s))
+        row = {"tuned": rig.score(result.gains)[0], "start": rig.score(result.start_gains)[0]}
+        if result.reference_gains is not None:
+            row["reference"] = rig.score(result.reference_gains)[0]
+        holdout[str(s)] = {k: {**v.criteria(), "objective": v.objective} for k, v in row.items()}
+        if "reference" in row:
+            holdout[str(s)]["tuned_vs_reference"] = compare(row["tuned"], row["reference"])
+    if holdout:
+        payload["holdout_seeds"] = holdout
     provenance = {
         "source": "twin tune-gains", "command": command, "commit": payload["commit"], "config_digest": config.digest(),
         "wheels": config.wheels, "num_rollers": config.num_rollers, "trials": result.trials,
