@@ -3,8 +3,8 @@
 There is one loop (``twin.loop``): a drive is a one-episode validation run whose time limit is the
 requested duration, by default with the ``straight`` policy (straight at the goal, no avoidance)
 and no latency, so it exercises physics, wheels, pedestrians and contacts rather than a policy.
-``VideoObserver`` renders frames offscreen as a loop observer (needs MUJOCO_GL=egl or osmesa and
-imageio-ffmpeg); the users' tools' renderer (``twin.viz``) replaces it when it lands.
+``--video`` films it with the users' tools renderer, ``twin.viz.video.VideoRecorder`` (a loop
+observer; chase camera, overlays), which needs an offscreen GL backend and imageio-ffmpeg.
 """
 
 from __future__ import annotations
@@ -30,38 +30,6 @@ def go_to_goal(pose_world: np.ndarray, goal_world: np.ndarray, speed_mps: float)
     v = offset / max(dist, 1e-9) * min(speed_mps, 2.0 * dist)
     c, s = math.cos(pose_world[2]), math.sin(pose_world[2])
     return Command(vx=float(c * v[0] + s * v[1]), vy=float(-s * v[0] + c * v[1]), wz=0.0)
-
-
-class VideoObserver:
-    """Loop observer: renders the live world at `fps` (chase camera above the rover) and writes an MP4."""
-
-    def __init__(self, path: Path, fps: int = 25, width: int = 640, height: int = 480) -> None:
-        self.path, self.fps, self.width, self.height = Path(path), int(fps), int(width), int(height)
-        self.frames: list[np.ndarray] = []
-        self._next_t = 0.0
-
-    def on_episode_start(self, start: EpisodeStart) -> None:
-        import mujoco  # rendering only
-
-        self.world = start.world
-        self.renderer = mujoco.Renderer(start.world.model, height=self.height, width=self.width)
-        self.camera = mujoco.MjvCamera()
-        self.camera.distance, self.camera.elevation, self.camera.azimuth = 9.0, -50.0, 90.0
-
-    def on_frame(self, frame: LoopFrame) -> None:
-        if frame.time_s + 1e-9 < self._next_t:
-            return
-        self._next_t += 1.0 / self.fps
-        self.camera.lookat[:] = [*frame.truth.robot_pose_world[:2], 0.5]
-        self.renderer.update_scene(self.world.data, self.camera)
-        self.frames.append(self.renderer.render().copy())
-
-    def on_episode_end(self, record) -> None:
-        import imageio.v2 as imageio  # optional heavy import
-
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        imageio.mimwrite(self.path, self.frames, fps=self.fps)
-        self.renderer.close()
 
 
 class _DriveLog:
@@ -109,9 +77,19 @@ def run_drive(
     )
     world = make_world(config)
     log = _DriveLog(config.scenario.robot_radius_m)
-    observers = [log] + ([VideoObserver(Path(video), fps=fps)] if video is not None else [])
+    recorder = None
+    if video is not None:
+        from twin.viz.video import VideoConfig, VideoRecorder  # optional heavy import
+
+        recorder = VideoRecorder(Path(video), VideoConfig(camera="chase", fps=float(fps),
+                                                          every=max(1, round(config.perception_rate_hz / fps))))
     t0 = time.perf_counter()
-    rec = run_episode(world, policy, config, seed=seed, episode=0, observers=observers)
+    try:
+        rec = run_episode(world, policy, config, seed=seed, episode=0,
+                          observers=[log] + ([recorder] if recorder is not None else []))
+    finally:
+        if recorder is not None:
+            recorder.close()
     wall = time.perf_counter() - t0
     outcome = ("success" if rec.success else "collision" if rec.collision else "timeout" if rec.timeout
                else "physics_failure" if rec.physics_failure else "unknown")
