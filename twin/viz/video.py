@@ -218,7 +218,8 @@ class OffscreenRenderer:
         vis.quality.numstacks = max(4, config.num_slices // 2)
         self._ctx = _gl_context(backend, config.width, config.height)
         self.backend = backend
-        self._con = mujoco.MjrContext(self.model, mujoco.mjtFontScale.mjFONTSCALE_150)
+        font = mujoco.mjtFontScale.mjFONTSCALE_150 if config.height >= 400 else mujoco.mjtFontScale.mjFONTSCALE_100
+        self._con = mujoco.MjrContext(self.model, font)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._con)
         self._scn = mujoco.MjvScene(self.model, maxgeom=self.model.ngeom + 2000)
         flags = self._scn.flags
@@ -276,6 +277,7 @@ class OffscreenRenderer:
         if g is None:
             return
         self._mj.mjv_initGeom(g, kind, np.asarray(size, np.float64), np.asarray(pos, np.float64), self._eye3, rgba)
+        self._flat(g)
         if label:
             g.label = label
 
@@ -285,7 +287,15 @@ class OffscreenRenderer:
             return
         mj = self._mj
         mj.mjv_initGeom(g, kind, np.zeros(3), np.zeros(3), self._eye3, rgba)
+        self._flat(g)
         mj.mjv_connector(g, kind, width, np.asarray(a, np.float64), np.asarray(b, np.float64))
+
+    @staticmethod
+    def _flat(g) -> None:
+        # Overlays keep their colour under the lights: some emission, no specular highlight.
+        g.emission = 0.35
+        g.specular = 0.0
+        g.shininess = 0.0
 
     def _arrow(self, base_world: np.ndarray, vel_world: np.ndarray, rgba, z: float, scale_s: float = 1.5) -> None:
         v = np.asarray(vel_world, np.float64)
@@ -306,7 +316,7 @@ class OffscreenRenderer:
                 for h in hits:
                     self._connector(G.mjGEOM_LINE, 1.0, ov.lidar_origin_world, h, BEAM_RGBA)
             for h in hits:
-                self._add(G.mjGEOM_BOX, [0.025, 0.025, 0.01], h, LIDAR_RGBA)
+                self._add(G.mjGEOM_BOX, [0.035, 0.035, 0.01], h, LIDAR_RGBA)
         for p, r in zip(ov.detections_world, ov.detection_radius_m, strict=False):
             self._add(G.mjGEOM_CYLINDER, [max(float(r), 0.05), 0.01, 0], [p[0], p[1], 0.02], DETECTION_RGBA)
         for tid, p, v, ok in zip(ov.track_ids, ov.track_pos_world, ov.track_vel_world, ov.track_confirmed,
