@@ -166,3 +166,26 @@ def test_jetson_profile_reproduces_the_papers_figures():
         LatencyModel(profile="raspberry-pi")
     assert LatencyModel.parse("fixed:0.3") == LatencyModel(profile="fixed", fixed_s=0.3)
     assert math.isclose(LatencyModel.parse("fixed:0.3").draw(0, 0.0, 0, 0, 0), 0.3)
+
+
+def test_lidar_perception_feeds_the_policy_what_the_tracker_sees():
+    """With LiDAR perception the NavState holds the confirmed tracks (not ground truth), frames carry the
+    scan, detections and tracks, and the episode reports perception metrics that the summary pools."""
+    from policies.baselines import OrcaPolicy
+    from twin.loop import summarize_twin
+
+    cfg = LoopConfig(wheels="fast", scenario=ScenarioConfig(num_humans=3), perception="lidar",
+                     rules=replace(LoopConfig().rules, time_limit_s=3.0, timeout_margin_s=0.0))
+    obs = _Frames()
+    rec = run_episode(make_world(cfg), OrcaPolicy(), cfg, seed=0, episode=1, observers=[obs])
+    first, later = obs.frames[0], obs.frames[-1]
+    assert first.scan is not None and len(first.scan.ranges) == 1081
+    assert later.detections is not None and later.tracks is not None
+    # Tracks need 3 scans to confirm: the first action sees nobody; later ones see the tracked people.
+    issued = [f for f in obs.frames if f.action_issued]
+    assert issued[0].navstate.human_mask.sum() == 0
+    assert issued[-1].navstate.human_mask.sum() == int(later.tracks.confirmed.sum()) > 0
+    pm = rec.perception_metrics
+    assert pm["recall"] > 0.9 and pm["precision"] > 0.9 and pm["counts"]["eligible"] > 0
+    summary = summarize_twin([rec], cfg.policy_period_s)
+    assert summary["perception_pooled"]["recall"] == pytest.approx(pm["recall"])
