@@ -19,8 +19,8 @@ import torch
 
 from policies.action_space import DEFAULT_ACTION_SPACE, check_action_space, to_velocity
 from policies.batch_invariance import ROW_BLOCK, padded_rows
-from policies.checkpoint import CheckpointError, load_checkpoint
-from policies.nets import StateTensors, state_tensors
+from policies.checkpoint import CheckpointError, check_normalisation, load_checkpoint
+from policies.nets import FEATURE_SCALE, ROBOT_SCALE, StateTensors, state_tensors
 from policies.noise import draw_noise
 from policies.teacher.diffusion import Schedule, ddim_sample, ddpm_sample
 from policies.teacher.model import Actor, TeacherConfig
@@ -134,9 +134,12 @@ def load_teacher(
     """Registry factory of ``teacher_qsm``: the shipped (or given) checkpoint as a TeacherPolicy."""
     if unused:
         raise TypeError(f"load_teacher got unknown options {sorted(unused)}")
-    tensors, meta = load_checkpoint(checkpoint if checkpoint is not None else DEFAULT_CHECKPOINT)
+    stem = checkpoint if checkpoint is not None else DEFAULT_CHECKPOINT
+    tensors, meta = load_checkpoint(stem)
     if "teacher_config" not in meta:
         raise CheckpointError("checkpoint metadata has no 'teacher_config'")
+    check_normalisation(meta, {"joint_feature_scale": list(FEATURE_SCALE), "robot_feature_scale": list(ROBOT_SCALE)},
+                        where=f"teacher checkpoint {stem}")
     actor = actor_from_tensors(tensors, TeacherConfig.from_dict(meta["teacher_config"]))
     return TeacherPolicy(actor, nfe=nfe, sampler=sampler, device=device, metadata=meta,
                          action_space=checkpoint_action_space(meta))

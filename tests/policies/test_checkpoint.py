@@ -114,3 +114,92 @@ def test_pack_round_trips_optimizer_state(tmp_path):
     g = torch.Generator()
     g.set_state(state["gen"])
     assert torch.equal(torch.rand(3, generator=g), torch.rand(3, generator=torch.Generator().manual_seed(3)))
+
+
+def _edit_json(stem, edit):
+    meta_path = stem.with_name(stem.name + ".json")
+    meta = json.loads(meta_path.read_text())
+    edit(meta)
+    meta_path.write_text(json.dumps(meta, indent=2))
+
+
+@pytest.mark.parametrize("field, edit", [
+    ("teacher_config", lambda m: m["teacher_config"]["schedule"].update(beta_max=20.0)),
+    ("teacher_config", lambda m: m["teacher_config"]["schedule"].update(num_timesteps=50)),
+    ("normalisation", lambda m: m["normalisation"].update(action_space="box_clip")),
+    ("normalisation", lambda m: m["normalisation"].pop("action_space")),
+    ("policy", lambda m: m.update(policy="other")),
+])
+def test_every_behaviour_defining_field_is_protected(tmp_path, field, edit):
+    actor = Actor(tiny_config())
+    stem = tmp_path / "teacher"
+    save_checkpoint(stem, {f"actor.{k}": v for k, v in actor.state_dict().items()},
+                    {"policy": "teacher_qsm", "teacher_config": actor.config.to_dict(),
+                     "normalisation": {"action_space": "disk"}})
+    saved = (tmp_path / "teacher.json").read_text()
+    _edit_json(stem, edit)
+    with pytest.raises(CheckpointError, match=f"changed after saving: {field}"):
+        load_teacher(checkpoint=stem)
+    (tmp_path / "teacher.json").write_text(saved)
+    load_teacher(checkpoint=stem)  # restored: loads again
+    _edit_json(stem, lambda m: m.update(sampler_override="ddim"))
+    with pytest.raises(CheckpointError, match="added after saving .*: sampler_override"):
+        load_teacher(checkpoint=stem)
+
+
+def test_provenance_is_not_protected_and_the_protection_record_is(tmp_path):
+    actor = Actor(tiny_config())
+    stem = tmp_path / "teacher"
+    save_checkpoint(stem, {f"actor.{k}": v for k, v in actor.state_dict().items()},
+                    {"teacher_config": actor.config.to_dict(), "evaluation": {"success": 0.5}, "command": "x"})
+    _edit_json(stem, lambda m: m.update(evaluation={"success": 0.9}, command="re-measured"))
+    load_teacher(checkpoint=stem)  # provenance may be refreshed
+    _edit_json(stem, lambda m: m["protected_sha256"].update(teacher_config="0" * 64))
+    with pytest.raises(CheckpointError, match="changed after saving: teacher_config"):
+        load_teacher(checkpoint=stem)
+
+
+def test_stored_normalisation_must_match_the_code(tmp_path):
+    from policies.nets import FEATURE_SCALE
+
+    actor = Actor(tiny_config())
+    stem = tmp_path / "teacher"
+    scale = list(FEATURE_SCALE)
+    for stored, ok in ((scale, True), ([*scale[:-1], 0.7], False), (scale[:-1], False)):
+        save_checkpoint(stem, {f"actor.{k}": v for k, v in actor.state_dict().items()},
+                        {"teacher_config": actor.config.to_dict(),
+                         "normalisation": {"action_space": "disk", "joint_feature_scale": stored}})
+        if ok:
+            load_teacher(checkpoint=stem)
+        else:
+            with pytest.raises(CheckpointError, match="joint_feature_scale .* but this code uses"):
+                load_teacher(checkpoint=stem)
+
+
+def test_format_1_is_refused_with_the_upgrade_command_which_keeps_the_weights(tmp_path):
+    import hashlib
+
+    from policies.checkpoint import upgrade_checkpoint
+
+    stem = _save(tmp_path, Actor(tiny_config()))
+    weights = (tmp_path / "teacher.safetensors").read_bytes()
+    # a format 1 file as the old code wrote it: weights hash only
+    _edit_json(stem, lambda m: [m.pop(k) for k in ("protected_sha256", "checkpoint_sha256")] and
+               m.update(format_version=1))
+    with pytest.raises(CheckpointError, match="python -m policies.checkpoint upgrade"):
+        load_teacher(checkpoint=stem)
+    upgrade_checkpoint(stem)
+    load_teacher(checkpoint=stem)
+    assert (tmp_path / "teacher.safetensors").read_bytes() == weights
+    meta = json.loads((tmp_path / "teacher.json").read_text())
+    assert meta["weights_sha256"] == hashlib.sha256(weights).hexdigest() and meta["format_version"] == 2
+
+
+def test_the_shipped_teacher_is_format_2_with_its_original_weights():
+    from policies.checkpoint import read_metadata
+    from policies.teacher.policy import DEFAULT_CHECKPOINT
+
+    meta = read_metadata(DEFAULT_CHECKPOINT)
+    assert meta["format_version"] == 2
+    assert meta["weights_sha256"] == "032a8435f66dc474a304109b74a761fdbb51024aa0b8ac435a814e1b1bf0680f"
+    assert set(meta["protected_sha256"]) == {"policy", "teacher_config", "normalisation"}
