@@ -249,7 +249,8 @@ class Args:
         if not self.teacher and self.init_actor:
             from policies.checkpoint import read_metadata
 
-            self.teacher = {**read_metadata(self.init_actor)["teacher_config"], "critic_layernorm": self.critic_layernorm}
+            warm = read_metadata(self.init_actor)["teacher_config"]
+            self.teacher = {**warm, "critic_layernorm": self.critic_layernorm}
         if not self.teacher:
             self.teacher = TeacherConfig(critic_layernorm=self.critic_layernorm).to_dict()
 
