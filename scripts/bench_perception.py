@@ -208,7 +208,8 @@ def main(
                        "perception_ms": round(float(np.median(perc_ms)), 4),
                        "total_ms": round(float(np.median(ray_ms + perc_ms)), 4)})
         details.append({"humans": n, "scans": len(ray), "track_seconds": summary["track_seconds"],
-                        "counts": summary["counts"], "total_ms_p90": round(float(np.percentile(ray_ms + perc_ms, 90)), 4),
+                        "counts": summary["counts"],
+                        "total_ms_p90": round(float(np.percentile(ray_ms + perc_ms, 90)), 4),
                         "per_episode": [{key: p.summary()[key] for key in QUALITY_KEYS} for p in parts]})
         print(json.dumps(quality[-1]), json.dumps(timing[-1]), flush=True)
     prov = provenance()

@@ -64,7 +64,7 @@ def estimate_navstate(
     c, s = np.cos(pose[2]), np.sin(pose[2])
     vel_w = np.array([c * vel_r[0] - s * vel_r[1], s * vel_r[0] + c * vel_r[1]])
     keep = np.flatnonzero(tracks.confirmed)
-    pos, vel = tracks.pos_world[keep], tracks.vel_world[keep]
+    pos, vel = tracks.pos_world.reshape(-1, 2)[keep], tracks.vel_world.reshape(-1, 2)[keep]
     return _build(pose[:2], vel_w, goal_world, pos, vel, config)
 
 

@@ -1,0 +1,161 @@
+"""Multi-target tracking: convergence, identities through crossings and occlusions, track life."""
+
+import numpy as np
+import pytest
+
+from twin.contracts import Detections
+from twin.perception.tracking import Tracker, TrackerConfig
+
+DT = 0.025
+
+
+def detections(pos_robot, partial=None, stamp=0.0):
+    pos = np.asarray(pos_robot, dtype=float).reshape(-1, 2)
+    k = len(pos)
+    return Detections(stamp=stamp, pos_robot=pos, radius=np.full(k, 0.3), width=np.full(k, 0.55),
+                      num_points=np.full(k, 20), partial=np.zeros(k, bool) if partial is None else partial)
+
+
+def to_robot(p_world, pose):
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    d = np.asarray(p_world) - pose[:2]
+    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
+
+
+def run(truth_fn, seconds, *, robot=lambda t: np.array([0.0, 0.0, 0.0]), std=0.02, seed=0, hide=None,
+        config=TrackerConfig()):
+    """Feed noisy detections of truth_fn(t) -> (N, 2) world positions; return (tracker, per-step (tracks, truth))."""
+    rng = np.random.default_rng(seed)
+    tracker = Tracker(config)
+    log = []
+    for k in range(1, round(seconds / DT) + 1):
+        t = k * DT
+        truth = truth_fn(t)
+        pose = robot(t)
+        visible = np.ones(len(truth), bool) if hide is None else ~hide(t)
+        z = to_robot(truth[visible], pose) + rng.normal(0, std, (int(visible.sum()), 2))
+        log.append((tracker.update(detections(z), pose, t), truth))
+    return tracker, log
+
+
+def assigned_ids(tracks, truth, max_dist=0.5):
+    """Id of the confirmed track nearest each target (None when farther than max_dist)."""
+    out = []
+    for p in truth:
+        conf = np.flatnonzero(tracks.confirmed)
+        if conf.size == 0:
+            out.append(None)
+            continue
+        d = np.linalg.norm(tracks.pos_world[conf] - p, axis=1)
+        out.append(int(tracks.ids[conf][np.argmin(d)]) if d.min() < max_dist else None)
+    return out
+
+
+def test_constant_velocity_targets_converge_seen_from_a_moving_robot():
+    start = np.array([[2.0, 3.0], [5.0, -2.0], [-3.0, 1.0]])
+    vel = np.array([[0.8, -0.3], [-0.5, 0.5], [0.0, 1.0]])
+    robot = lambda t: np.array([0.6 * t, 0.1 * t, 0.2 * t])  # noqa: E731 (drives and turns)
+    _, log = run(lambda t: start + vel * t, 4.0, robot=robot)
+    tracks, truth = log[-1]
+    assert tracks.confirmed.sum() == 3 and len(tracks) == 3
+    order = [int(np.argmin(np.linalg.norm(tracks.pos_world - p, axis=1))) for p in truth]
+    assert np.abs(tracks.pos_world[order] - truth).max() < 0.03
+    assert np.abs(tracks.vel_world[order] - vel).max() < 0.08
+    # The covariance shrinks from its birth value and stays symmetric positive definite.
+    assert np.all(np.linalg.eigvalsh(tracks.cov) > 0)
+    assert np.all(tracks.cov[:, 2, 2] < 0.05)
+
+
+def test_two_crossing_targets_keep_their_identities():
+    """Perpendicular paths through one point, B one second behind A: closest approach 0.7 m."""
+    lag = 0.7 * np.sqrt(2.0)
+
+    def truth(t):
+        return np.array([[t - 3.0, 1.0], [0.0, t - 3.0 - lag + 1.0]])
+
+    for seed in range(5):
+        _, log = run(truth, 6.0, seed=seed)
+        ids = np.array([assigned_ids(tr, tru) for tr, tru in log[40:]])
+        assert ids[0, 0] != ids[0, 1]
+        assert np.all(ids == ids[0]), f"identity switch with seed {seed}"
+
+
+def test_coasting_through_a_short_occlusion_keeps_the_identity():
+    start, vel = np.array([[3.0, -1.0]]), np.array([[0.0, 0.8]])
+    hide = lambda t: np.array([1.0 <= t < 1.6])  # noqa: E731
+    _, log = run(lambda t: start + vel * t, 3.0, hide=hide)
+    ids = [assigned_ids(tr, tru)[0] for tr, tru in log[30:]]
+    assert None not in ids and len(set(ids)) == 1
+    hidden = log[round(1.5 / DT) - 1][0]
+    assert hidden.coast_s[0] == pytest.approx(1.5 - 0.975, abs=1e-9)  # last seen at 0.975 s
+
+
+def test_birth_confirmation_and_deletion():
+    cfg = TrackerConfig(confirm_hits=3, max_coast_s=0.2)
+    tracker = Tracker(cfg)
+    pose = np.zeros(3)
+    for k in range(2):
+        tracks = tracker.update(detections([[2.0, 0.0]]), pose, k * DT)
+    assert len(tracks) == 1 and not tracks.confirmed[0]
+    tracks = tracker.update(detections([[2.0, 0.0]]), pose, 2 * DT)
+    assert tracks.confirmed[0]
+    # A tentative track dies at its first miss; a confirmed one after max_coast_s.
+    tracks = tracker.update(detections([[2.0, 0.0], [-3.0, 1.0]]), pose, 3 * DT)
+    assert len(tracks) == 2
+    tracks = tracker.update(detections([]), pose, 4 * DT)
+    assert len(tracks) == 1 and tracks.confirmed[0]
+    t = 4 * DT
+    while t < 3 * DT + 0.2 - 1e-9:
+        t += DT
+        tracks = tracker.update(detections([]), pose, t)
+        assert len(tracks) == 1
+    tracks = tracker.update(detections([]), pose, t + DT)
+    assert len(tracks) == 0
+    assert len(tracker.tracks()) == 0
+
+
+def test_a_place_seen_empty_drops_the_coasting_track(make_scan):
+    tracker = Tracker(TrackerConfig(max_coast_s=5.0, max_seen_empty_scans=3))
+    pose = np.zeros(3)
+    for k in range(5):
+        tracker.update(detections([[3.0, 0.0]]), pose, k * DT)
+    # The person is gone and the beams at its bearing reach the far wall: gone after 3 scans.
+    empty = make_scan([], walls=[((10, -10), (10, 10))])
+    alive = [len(tracker.update(detections([]), pose, (5 + k) * DT, empty)) for k in range(4)]
+    assert alive == [1, 1, 0, 0]
+    # Hidden behind a nearer person instead: the scan cannot disprove it, it keeps coasting.
+    tracker.reset()
+    for k in range(5):
+        tracker.update(detections([[3.0, 0.0]]), pose, k * DT)
+    occluder = make_scan([[1.5, 0.0]])
+    alive = [len(tracker.update(detections([[1.5, 0.0]]), pose, (5 + k) * DT, occluder)) for k in range(10)]
+    assert all(a >= 1 for a in alive)
+    assert 0 in tracker.tracks().ids
+
+
+def test_partial_detections_move_the_track_less():
+    pose = np.zeros(3)
+    moved = []
+    for partial in (False, True):
+        tracker = Tracker()
+        for k in range(40):
+            tracker.update(detections([[3.0, 0.0]]), pose, k * DT)
+        tracks = tracker.update(detections([[3.0, 0.08]], partial=np.array([partial])), pose, 40 * DT)
+        moved.append(abs(tracks.pos_world[0, 1]))
+    assert moved[0] > 0.01 and moved[1] < 0.1 * moved[0]
+
+
+def test_duplicate_tracks_merge_into_the_older():
+    tracker = Tracker(TrackerConfig(merge_dist_m=0.3))
+    pose = np.zeros(3)
+    for k in range(4):
+        tracker.update(detections([[3.0, 0.0]]), pose, k * DT)
+    tracks = tracker.update(detections([[3.0, 0.0], [3.0, 0.25]]), pose, 4 * DT)
+    assert tracks.ids.tolist() == [0]
+
+
+def test_bad_settings():
+    with pytest.raises(ValueError, match="meas_std_m"):
+        TrackerConfig(meas_std_m=0.0)
+    with pytest.raises(ValueError, match="confirm_hits"):
+        TrackerConfig(confirm_hits=0)
