@@ -25,17 +25,23 @@ from policies.students.model import KINDS, Student, StudentConfig
 from twin.contracts import NavState
 
 CHECKPOINTS = Path(__file__).resolve().parent.parent / "checkpoints"
+RUNTIMES = ("torch", "numpy")
 
 
-def fast_state_tensors(state: NavState) -> StateTensors:
-    """``policies.nets.state_tensors`` without copies where numpy already has the right dtype."""
+def numpy_inputs(state: NavState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(robot (B, 6), humans (B, H, 5) with padded slots zero, mask (B, H)) float32 / bool arrays."""
     humans = np.concatenate([state.human_pos, state.human_vel, state.human_radius[..., None]], axis=-1)
     humans = humans.astype(np.float32, copy=False)
     mask = state.human_mask.astype(bool, copy=False)
     if not mask.all():
         humans = humans * mask[..., None]
-    return StateTensors(robot=torch.from_numpy(np.ascontiguousarray(robot_features(state), dtype=np.float32)),
-                        humans=torch.from_numpy(humans), mask=torch.from_numpy(mask))
+    return np.ascontiguousarray(robot_features(state), dtype=np.float32), humans, mask
+
+
+def fast_state_tensors(state: NavState) -> StateTensors:
+    """``policies.nets.state_tensors`` without copies where numpy already has the right dtype."""
+    robot, humans, mask = numpy_inputs(state)
+    return StateTensors(robot=torch.from_numpy(robot), humans=torch.from_numpy(humans), mask=torch.from_numpy(mask))
 
 
 class StudentPolicy:
@@ -45,8 +51,18 @@ class StudentPolicy:
     """
 
     def __init__(self, model: Student, *, name: str | None = None, metadata: dict | None = None,
-                 batch_invariant: bool = True) -> None:
+                 batch_invariant: bool = True, runtime: str = "torch") -> None:
+        if runtime not in RUNTIMES:
+            raise ValueError(f"runtime must be one of {RUNTIMES}, got {runtime!r}")
         self.model = model.eval().requires_grad_(False)
+        #: "torch" (default) or "numpy" (``policies.students.numpy_runtime``: the same math without
+        #: a torch call per operator, for batch-1 control loops).
+        self.runtime = runtime
+        self._np = None
+        if runtime == "numpy":
+            from policies.students.numpy_runtime import NumpyStudent
+
+            self._np = NumpyStudent(self.model)
         #: Pad batches to 16 rows (``policies.batch_invariance``, as the teacher does) so that a row's
         #: action does not depend on its batch; off for batch-1 latency measurements.
         self.batch_invariant = bool(batch_invariant)
@@ -62,6 +78,8 @@ class StudentPolicy:
     def act_normalised(self, state: NavState, noise: torch.Tensor) -> np.ndarray:
         """Goal-frame actions / v_pref (B, 2) float32 in the action domain, for explicit noise."""
         b = state.batch_size
+        if self._np is not None:
+            return self._np.sample(*numpy_inputs(state), np.asarray(noise, dtype=np.float32))
         if self.batch_invariant and b % ROW_BLOCK:
             rows = padded_rows(b)
             state, noise = state.select(rows), noise[torch.from_numpy(rows)]
@@ -74,7 +92,7 @@ class StudentPolicy:
         if noise is None:
             noise_t = draw_noise(shape, generator)
         else:
-            noise_t = torch.as_tensor(np.asarray(noise, dtype=np.float32))
+            noise_t = torch.from_numpy(np.array(noise, dtype=np.float32))
             if tuple(noise_t.shape) != shape:
                 raise ValueError(f"noise must have shape {shape}, got {tuple(noise_t.shape)}")
         return to_velocity(self.act_normalised(state, noise_t), state.v_pref, state.goal_heading, self.action_space)
@@ -129,7 +147,7 @@ def _resolve(recorded: str | None, checkpoint: str | os.PathLike) -> Path:
 
 
 def load_student(kind: str, *, checkpoint: str | os.PathLike | None = None, teacher: str | os.PathLike | None = None,
-                 device: str = "cpu", **unused: Any) -> StudentPolicy:
+                 device: str = "cpu", runtime: str = "torch", **unused: Any) -> StudentPolicy:
     """Registry factory: the shipped (or given) checkpoint of `kind` as a StudentPolicy."""
     if unused:
         raise TypeError(f"load_student got unknown options {sorted(unused)}")
@@ -140,7 +158,7 @@ def load_student(kind: str, *, checkpoint: str | os.PathLike | None = None, teac
     model, meta = load_student_model(checkpoint if checkpoint is not None else CHECKPOINTS / kind, teacher=teacher)
     if model.config.kind != kind:
         raise CheckpointError(f"{checkpoint} holds a {model.config.kind!r} student, not {kind!r}")
-    return StudentPolicy(model, name=kind, metadata=meta)
+    return StudentPolicy(model, name=kind, metadata=meta, runtime=runtime)
 
 
 def load_student_flow(**options: Any) -> StudentPolicy:

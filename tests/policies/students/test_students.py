@@ -220,3 +220,22 @@ def test_rows_do_not_depend_on_their_batch(kind, rng):
     for b in (1, 5, 16, 21):
         idx = np.arange(b)
         np.testing.assert_array_equal(policy.act(s.select(idx), noise=noise[idx]), full[:b])
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("covariance", ["full", "diag"])
+def test_numpy_runtime_matches_torch(kind, covariance, rng):
+    if kind in ("rectified_flow", "consistency") and covariance == "diag":
+        pytest.skip("no prior")
+    m = tiny(kind, covariance)
+    with torch.no_grad():  # non-trivial weights everywhere, including the off-diagonal term
+        for p in m.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    torch_policy, numpy_policy = StudentPolicy(m), StudentPolicy(m, runtime="numpy")
+    for batch, humans in ((1, 5), (40, 7)):
+        s = random_state(batch, humans, rng)
+        noise = rng.standard_normal(torch_policy.noise_shape(batch))
+        np.testing.assert_allclose(numpy_policy.act(s, noise=noise), torch_policy.act(s, noise=noise), atol=1e-5)
+    empty = random_state(3, 4, rng, masked=1.1)  # no humans at all
+    noise = rng.standard_normal(torch_policy.noise_shape(3))
+    np.testing.assert_allclose(numpy_policy.act(empty, noise=noise), torch_policy.act(empty, noise=noise), atol=1e-5)
