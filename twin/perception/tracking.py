@@ -38,6 +38,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.optimize import linear_sum_assignment
 
 from twin.contracts import Detections, LaserScan, Tracks
@@ -94,45 +95,8 @@ class Tracker:
     # -- filter -----------------------------------------------------------------------------------------
 
     def _predict(self, dt: float) -> None:
-        if dt <= 0.0 or len(self._x) == 0:
-            return
-        x, p = self._x, self._p
-        x[:, 0:2] += dt * x[:, 2:4]
-        # P <- F P F^T + Q, F = [[I, dt I], [0, I]], written out (faster than batched matmuls).
-        pxx, pxv, pvv = p[:, 0:2, 0:2], p[:, 0:2, 2:4], p[:, 2:4, 2:4]
-        pxv_t = np.swapaxes(pxv, 1, 2)
-        q = self.config.accel_std_m_s2 ** 2
-        new_xx = pxx + dt * (pxv + pxv_t) + dt * dt * pvv
-        new_xv = pxv + dt * pvv
-        p[:, 0:2, 0:2] = new_xx
-        p[:, 0:2, 2:4] = new_xv
-        p[:, 2:4, 0:2] = np.swapaxes(new_xv, 1, 2)
-        idx = np.arange(2)
-        p[:, idx, idx] += q * dt ** 3 / 3.0
-        p[:, idx, idx + 2] += q * dt ** 2 / 2.0
-        p[:, idx + 2, idx] += q * dt ** 2 / 2.0
-        p[:, idx + 2, idx + 2] += q * dt
-
-    def _innovation_inverse(self, meas_var: np.ndarray) -> np.ndarray:
-        """(T, D, 2, 2) inverse of S = P_xx + R_d for every track t and detection d (R_d = var_d I)."""
-        pxx = self._p[:, None, 0:2, 0:2]
-        a = pxx[..., 0, 0] + meas_var[None, :]
-        d = pxx[..., 1, 1] + meas_var[None, :]
-        b = pxx[..., 0, 1]
-        det = a * d - b * b
-        inv = np.empty(a.shape + (2, 2))
-        inv[..., 0, 0] = d / det
-        inv[..., 1, 1] = a / det
-        inv[..., 0, 1] = inv[..., 1, 0] = -b / det
-        return inv
-
-    def _correct(self, rows: np.ndarray, z: np.ndarray, s_inv: np.ndarray) -> None:
-        """Kalman update of tracks `rows` with measurements `z` (m, 2), `s_inv` (m, 2, 2)."""
-        p = self._p[rows]
-        k = p[:, :, 0:2] @ s_inv  # (m, 4, 2)
-        innov = z - self._x[rows, 0:2]
-        self._x[rows] += np.einsum("mij,mj->mi", k, innov)
-        self._p[rows] = p - k @ p[:, 0:2, :]
+        if dt > 0.0 and len(self._x):
+            _predict_kernel(self._x, self._p, dt, self.config.accel_std_m_s2 ** 2)
 
     # -- update -----------------------------------------------------------------------------------------
 
@@ -160,11 +124,7 @@ class Tracker:
         matched_trk = np.zeros(n_tracks, bool)
         if n_tracks and n_det:
             meas_var = np.where(detections.partial, cfg.partial_meas_std_m, cfg.meas_std_m) ** 2
-            s_inv = self._innovation_inverse(meas_var)
-            diff = z[None, :, :] - self._x[:, None, 0:2]  # (T, D, 2)
-            d2 = np.einsum("tdi,tdij,tdj->td", diff, s_inv, diff)
-            ok = (d2 < cfg.gate_chi2) & (np.einsum("tdi,tdi->td", diff, diff) < cfg.gate_m ** 2)
-            cost = np.where(ok, d2, _BIG)
+            cost, s_inv = _gate_kernel(self._x, self._p, z, meas_var, cfg.gate_chi2, cfg.gate_m ** 2, _BIG)
             rows_all, cols_all = [], []
             for group in (self._confirmed, ~self._confirmed):
                 trk = np.flatnonzero(group)
@@ -181,7 +141,7 @@ class Tracker:
                 rows = np.concatenate(rows_all)
                 cols = np.concatenate(cols_all)
                 matched_trk[rows] = True
-                self._correct(rows, z[cols], s_inv[rows, cols])
+                _correct_kernel(self._x, self._p, rows, cols, z, s_inv)
                 self._hits[rows] += 1
                 self._last_hit[rows] = time_s
         # Track life: confirm, drop tentative misses, stale coasts and visibly empty places.
@@ -205,15 +165,8 @@ class Tracker:
 
         A person there would stop them about one radius short of it; a dropped beam (nan) is no evidence.
         """
-        dx, dy = self._x[rows, 0] - x0, self._x[rows, 1] - y0
-        xr, yr = c * dx + s * dy, -s * dx + c * dy
-        dist = np.hypot(xr, yr)
-        n = len(scan.ranges)
-        i = np.rint((np.arctan2(yr, xr) - scan.angle_min) / scan.angle_increment).astype(np.int64)
-        in_view = (i >= 1) & (i <= n - 2)
-        r = scan.ranges[np.clip(i, 1, n - 2)[:, None] + np.arange(-1, 2)].astype(np.float64)
-        r[np.isnan(r)] = -np.inf
-        return in_view & (r > dist[:, None]).all(axis=1)
+        return _seen_through_kernel(self._x, rows, x0, y0, c, s, np.ascontiguousarray(scan.ranges, np.float32),
+                                    float(scan.angle_min), float(scan.angle_increment))
 
     def _keep(self, mask: np.ndarray) -> None:
         for name in ("_x", "_p", "_ids", "_hits", "_born", "_last_hit", "_confirmed", "_empty"):
@@ -241,23 +194,13 @@ class Tracker:
         self._confirmed = np.concatenate([self._confirmed, np.full(k, self.config.confirm_hits <= 1)])
 
     def _merge(self) -> None:
-        n = len(self._x)
-        if n < 2:
+        if len(self._x) < 2:
             return
-        d = self._x[:, None, 0:2] - self._x[None, :, 0:2]
-        close = np.einsum("abi,abi->ab", d, d) < self.config.merge_dist_m ** 2
-        np.fill_diagonal(close, False)
-        if not close.any():
-            return
-        drop = np.zeros(n, bool)
         # Older (then confirmed) tracks win: visit in order of seniority.
         order = np.lexsort((self._ids, ~self._confirmed))
-        for i in order:
-            if drop[i]:
-                continue
-            drop |= close[i] & (np.arange(n) != i) & ~drop
-            drop[i] = False
-        self._keep(~drop)
+        drop = _merge_kernel(self._x, order, self.config.merge_dist_m ** 2)
+        if drop.any():
+            self._keep(~drop)
 
     def tracks(self) -> Tracks:
         """All live tracks now (copies)."""
@@ -266,3 +209,108 @@ class Tracker:
             stamp=t, ids=self._ids.copy(), pos_world=self._x[:, 0:2].copy(), vel_world=self._x[:, 2:4].copy(),
             cov=self._p.copy(), confirmed=self._confirmed.copy(), age_s=t - self._born, coast_s=t - self._last_hit,
         )
+
+
+# -- compiled kernels (numba, cache=True): the per-track arithmetic, without numpy's per-call overhead ----------
+
+
+@njit(cache=True)
+def _predict_kernel(x, p, dt, q):
+    """x <- F x, P <- F P F^T + Q for F = [[I, dt I], [0, I]], white-acceleration Q of density q."""
+    for t in range(x.shape[0]):
+        x[t, 0] += dt * x[t, 2]
+        x[t, 1] += dt * x[t, 3]
+        pt = p[t]
+        for i in range(4):  # rows: P F^T
+            pt[i, 0] += dt * pt[i, 2]
+            pt[i, 1] += dt * pt[i, 3]
+        for j in range(4):  # columns: F (P F^T)
+            pt[0, j] += dt * pt[2, j]
+            pt[1, j] += dt * pt[3, j]
+        for i in range(2):
+            pt[i, i] += q * dt ** 3 / 3.0
+            pt[i, i + 2] += q * dt ** 2 / 2.0
+            pt[i + 2, i] += q * dt ** 2 / 2.0
+            pt[i + 2, i + 2] += q * dt
+
+
+@njit(cache=True)
+def _gate_kernel(x, p, z, meas_var, gate_chi2, gate_m2, big):
+    """Squared Mahalanobis costs (T, D) with gated pairs at `big`, and the (T, D, 2, 2) inverses of S."""
+    nt, nd = x.shape[0], z.shape[0]
+    cost = np.empty((nt, nd))
+    s_inv = np.empty((nt, nd, 2, 2))
+    for t in range(nt):
+        for d in range(nd):
+            a = p[t, 0, 0] + meas_var[d]
+            c = p[t, 1, 1] + meas_var[d]
+            b = p[t, 0, 1]
+            det = a * c - b * b
+            i00, i11, i01 = c / det, a / det, -b / det
+            s_inv[t, d, 0, 0] = i00
+            s_inv[t, d, 1, 1] = i11
+            s_inv[t, d, 0, 1] = i01
+            s_inv[t, d, 1, 0] = i01
+            ex, ey = z[d, 0] - x[t, 0], z[d, 1] - x[t, 1]
+            d2 = ex * (i00 * ex + i01 * ey) + ey * (i01 * ex + i11 * ey)
+            cost[t, d] = d2 if (d2 < gate_chi2 and ex * ex + ey * ey < gate_m2) else big
+    return cost, s_inv
+
+
+@njit(cache=True)
+def _correct_kernel(x, p, rows, cols, z, s_inv):
+    """Kalman update of track rows[k] with detection cols[k]: K = P H^T S^-1, x += K e, P -= K H P."""
+    gain = np.empty((4, 2))
+    for k in range(rows.shape[0]):
+        t, d = rows[k], cols[k]
+        si = s_inv[t, d]
+        pt = p[t]
+        for i in range(4):
+            gain[i, 0] = pt[i, 0] * si[0, 0] + pt[i, 1] * si[1, 0]
+            gain[i, 1] = pt[i, 0] * si[0, 1] + pt[i, 1] * si[1, 1]
+        ex, ey = z[d, 0] - x[t, 0], z[d, 1] - x[t, 1]
+        for i in range(4):
+            x[t, i] += gain[i, 0] * ex + gain[i, 1] * ey
+        top0 = pt[0].copy()
+        top1 = pt[1].copy()
+        for i in range(4):
+            for j in range(4):
+                pt[i, j] -= gain[i, 0] * top0[j] + gain[i, 1] * top1[j]
+
+
+@njit(cache=True)
+def _merge_kernel(x, order, merge2):
+    """Drop mask: visiting tracks by seniority, each kept track removes the younger ones within the distance."""
+    n = x.shape[0]
+    drop = np.zeros(n, np.bool_)
+    for a in range(n):
+        i = order[a]
+        if drop[i]:
+            continue
+        for b in range(a + 1, n):
+            j = order[b]
+            if not drop[j]:
+                dx, dy = x[i, 0] - x[j, 0], x[i, 1] - x[j, 1]
+                if dx * dx + dy * dy < merge2:
+                    drop[j] = True
+    return drop
+
+
+@njit(cache=True)
+def _seen_through_kernel(x, rows, x0, y0, c, s, ranges, angle_min, inc):
+    n = ranges.shape[0]
+    out = np.zeros(rows.shape[0], np.bool_)
+    for k in range(rows.shape[0]):
+        dx, dy = x[rows[k], 0] - x0, x[rows[k], 1] - y0
+        xr, yr = c * dx + s * dy, -s * dx + c * dy
+        dist = np.hypot(xr, yr)
+        i = int(np.rint((np.arctan2(yr, xr) - angle_min) / inc))
+        if i < 1 or i > n - 2:
+            continue
+        through = True
+        for j in range(i - 1, i + 2):
+            r = ranges[j]
+            if not (r > dist):  # nan (a dropped beam) is no evidence
+                through = False
+        out[k] = through
+    return out
