@@ -24,8 +24,10 @@ def test_same_seed_gives_bit_identical_rollouts():
     cfg = WorldConfig(scenario=ScenarioConfig(num_humans=6), visibility="mixed", num_envs=16)
     a = rollout(KinematicWorld(cfg), OrcaPolicy())
     b = rollout(KinematicWorld(cfg), OrcaPolicy())
-    for x, y in zip(a, b, strict=False):
-        for u, v in zip(x, y, strict=False):
+    assert len(a) == len(b) > 0
+    for x, y in zip(a, b, strict=True):
+        assert len(x) == len(y)
+        for u, v in zip(x, y, strict=True):
             np.testing.assert_array_equal(u, v)
 
 
@@ -152,7 +154,7 @@ def test_orca_robot_reproduces_crowdnav_visible_and_invisible():
     inv = evaluate(OrcaPolicy(), WorldConfig(visibility="invisible"), episodes=200, seed=0, progress=False)
     vis = evaluate(OrcaPolicy(), WorldConfig(visibility="visible"), episodes=200, seed=0, progress=False)
     lo, hi = inv.summary["success_rate"]["ci95"]
-    assert lo - 0.03 <= 0.43 <= hi + 0.03
+    assert lo <= 0.43 <= hi  # CrowdNav's figure inside our 95% interval, not widened (200 here: [0.335, 0.469])
     assert vis.summary["success_rate"]["mean"] >= 0.99
 
 

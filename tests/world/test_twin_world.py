@@ -33,10 +33,11 @@ def test_odometry_drift_on_10_m_square_is_bounded():
     print("odometry drift", report.as_dict())
     assert report.path_length_m == 10.0
     assert report.truth_closure_error_m < 0.05  # the path itself closed
-    # Measured 0.04-0.17 m and 0.005-0.07 rad (rollers): wheels fighting over the roller ripple slip,
-    # which no encoder sees; the spread depends on roller phases. Bound at 3% of the path.
-    assert report.final_position_error_m < 0.3
-    assert report.final_yaw_error_rad < 0.15
+    # Rollers, encoder seeds 0-7: 2.0-13.9 cm (median 3.8 cm; this seed 0: 7.6 cm) and 0.003-0.062 rad:
+    # wheels fighting over the roller ripple slip, which no encoder sees; the spread depends on roller
+    # phases. Bound just above the worst seed, 1.5% of the path (was 0.3 m, 8x the README's median).
+    assert report.final_position_error_m < 0.15
+    assert report.final_yaw_error_rad < 0.1
 
 
 def crowd_scenario(n=5, seed=0):
