@@ -41,6 +41,8 @@ DETECTION_RGBA = np.array([0.2, 0.95, 0.95, 0.9], np.float32)
 TRACK_RGBA = np.array([0.85, 0.25, 0.9, 0.55], np.float32)
 TENTATIVE_RGBA = np.array([0.6, 0.6, 0.6, 0.4], np.float32)
 GOAL_RGBA = np.array([0.15, 0.85, 0.25, 0.8], np.float32)
+FLOOR_RGBA = np.array([0.17, 0.18, 0.21, 1.0], np.float32)
+GRID_RGBA = np.array([0.33, 0.35, 0.4, 1.0], np.float32)
 
 
 class GLBackendError(RuntimeError):
@@ -71,6 +73,10 @@ class VideoConfig:
     multisamples: int = 0
     num_slices: int = 12
     shadows: bool = False
+    #: Floor: 'grid' (flat colour and 1 m lines drawn as geoms) or 'texture' (the scene's checker
+    #: texture: on software GL texture sampling costs about 10 ms of a 22 ms 640x480 frame).
+    floor: str = "grid"
+    grid_spacing_m: float = 1.0
     #: x264 settings: constant rate factor (lower is better) and preset (faster is bigger).
     crf: int = 23
     preset: str = "veryfast"
@@ -84,6 +90,10 @@ class VideoConfig:
                 raise ValueError(f"VideoConfig.{name} must be an even int in 16..4096, got {value!r}")
         if self.camera not in CAMERAS:
             raise ValueError(f"unknown camera {self.camera!r}; cameras: {', '.join(CAMERAS)}")
+        if self.floor not in ("grid", "texture"):
+            raise ValueError(f"VideoConfig.floor must be 'grid' or 'texture', got {self.floor!r}")
+        if not (math.isfinite(self.grid_spacing_m) and self.grid_spacing_m > 0):
+            raise ValueError(f"VideoConfig.grid_spacing_m must be positive, got {self.grid_spacing_m!r}")
         if self.lidar not in LIDAR_MODES:
             raise ValueError(f"VideoConfig.lidar must be one of {LIDAR_MODES}, got {self.lidar!r}")
         for name in ("every", "lidar_stride", "num_slices", "encoder_threads"):
@@ -216,6 +226,11 @@ class OffscreenRenderer:
         vis.quality.offsamples = config.multisamples
         vis.quality.numslices = config.num_slices
         vis.quality.numstacks = max(4, config.num_slices // 2)
+        if config.floor == "grid":
+            floor = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_MATERIAL, "floor")
+            if floor >= 0:
+                self.model.mat_texid[floor] = -1
+                self.model.mat_rgba[floor] = FLOOR_RGBA
         self._ctx = _gl_context(backend, config.width, config.height)
         self.backend = backend
         font = mujoco.mjtFontScale.mjFONTSCALE_150 if config.height >= 400 else mujoco.mjtFontScale.mjFONTSCALE_100
@@ -234,6 +249,8 @@ class OffscreenRenderer:
         self._rgb = np.empty((config.height, config.width, 3), np.uint8)
         self._eye3 = np.eye(3).ravel()
         self.lidar_beams = lidar_beams
+        #: Height of the track halos (above a 1.7 m pedestrian).
+        self.halo_z_m = 1.85
 
     def close(self) -> None:
         if self._con is not None:
@@ -297,13 +314,28 @@ class OffscreenRenderer:
         g.specular = 0.0
         g.shininess = 0.0
 
-    def _arrow(self, base_world: np.ndarray, vel_world: np.ndarray, rgba, z: float, scale_s: float = 1.5) -> None:
+    def _arrow(self, base_world: np.ndarray, vel_world: np.ndarray, rgba, z: float, scale_s: float = 1.5,
+               width_m: float = 0.05) -> None:
         v = np.asarray(vel_world, np.float64)
         if not np.all(np.isfinite(v)) or float(np.hypot(v[0], v[1])) < 1e-3:
             return
         a = np.array([base_world[0], base_world[1], z])
         b = a + np.array([v[0], v[1], 0.0]) * scale_s
-        self._connector(self._mj.mjtGeom.mjGEOM_ARROW, 0.05, a, b, rgba)
+        self._connector(self._mj.mjtGeom.mjGEOM_ARROW, width_m, a, b, rgba)
+
+    def _draw_grid(self) -> None:
+        """1 m floor lines around the camera's target (the textured floor is the slow part of a frame)."""
+        cfg = self.config
+        step = cfg.grid_spacing_m
+        reach = 12.0 if cfg.camera == "chase" else 1.5 * self.camera.distance * math.tan(
+            math.radians(float(self.model.vis.global_.fovy)) / 2) * cfg.width / cfg.height
+        cx, cy = (round(float(v) / step) * step for v in self.camera.lookat[:2])
+        n = int(reach / step) + 1
+        line = self._mj.mjtGeom.mjGEOM_LINE
+        for i in range(-n, n + 1):
+            x, y = cx + i * step, cy + i * step
+            self._connector(line, 1.0, (x, cy - n * step, 0.002), (x, cy + n * step, 0.002), GRID_RGBA)
+            self._connector(line, 1.0, (cx - n * step, y, 0.002), (cx + n * step, y, 0.002), GRID_RGBA)
 
     def _draw_overlay(self, ov: Overlay) -> None:
         mj = self._mj
@@ -317,23 +349,29 @@ class OffscreenRenderer:
                     self._connector(G.mjGEOM_LINE, 1.0, ov.lidar_origin_world, h, BEAM_RGBA)
             for h in hits:
                 self._add(G.mjGEOM_BOX, [0.035, 0.035, 0.01], h, LIDAR_RGBA)
+        # Detections: a plate at the scan height, wider than a person (its rim shows around the body).
+        z_scan = ov.lidar_origin_world[2] if ov.lidar_origin_world is not None else 0.4
         for p, r in zip(ov.detections_world, ov.detection_radius_m, strict=False):
-            self._add(G.mjGEOM_CYLINDER, [max(float(r), 0.05), 0.01, 0], [p[0], p[1], 0.02], DETECTION_RGBA)
+            self._add(G.mjGEOM_CYLINDER, [max(float(r), 0.05) + 0.1, 0.01, 0], [p[0], p[1], z_scan - 0.03],
+                      DETECTION_RGBA)
+        # Tracks: a translucent halo above the heads with the id and the estimated velocity.
         for tid, p, v, ok in zip(ov.track_ids, ov.track_pos_world, ov.track_vel_world, ov.track_confirmed,
                                  strict=False):
             rgba = TRACK_RGBA if ok else TENTATIVE_RGBA
-            self._add(G.mjGEOM_CYLINDER, [0.34, 0.008, 0], [p[0], p[1], 0.035], rgba, f"#{int(tid)}")
-            self._arrow(p, v, rgba, z=0.05)
+            self._add(G.mjGEOM_CYLINDER, [0.22, 0.01, 0], [p[0], p[1], self.halo_z_m], rgba, f"#{int(tid)}")
+            self._arrow(p, v, rgba, z=self.halo_z_m)
         if ov.robot_pos_world is not None:
             if ov.command_vel_world is not None:
-                self._arrow(ov.robot_pos_world, ov.command_vel_world, COMMAND_RGBA, z=0.75)
-            if ov.achieved_vel_world is not None:
-                self._arrow(ov.robot_pos_world, ov.achieved_vel_world, ACHIEVED_RGBA, z=0.65)
+                self._arrow(ov.robot_pos_world, ov.command_vel_world, COMMAND_RGBA, z=0.65, width_m=0.07)
+            if ov.achieved_vel_world is not None:  # thinner and above: both show when they agree
+                self._arrow(ov.robot_pos_world, ov.achieved_vel_world, ACHIEVED_RGBA, z=0.8, width_m=0.035)
 
     def render(self, data, overlay: Overlay | None = None) -> np.ndarray:
         """The frame (height, width, 3) uint8, top row first. Reused buffer: copy to keep it."""
         mj = self._mj
         mj.mjv_updateScene(self.model, data, self._opt, self._pert, self.camera, mj.mjtCatBit.mjCAT_ALL, self._scn)
+        if self.config.floor == "grid":
+            self._draw_grid()
         if overlay is not None:
             self._draw_overlay(overlay)
         mj.mjr_render(self._viewport, self._scn, self._con)
