@@ -177,7 +177,7 @@ class RunFolder:
         rows = self.sorted_records()
         buf = io.StringIO()
         fields = list(rows[0]) if rows else []
-        writer = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
+        writer = csv.DictWriter(buf, fieldnames=fields)  # csv default \r\n, as results/ always had
         writer.writeheader()
         writer.writerows(rows)
         atomic_write_text(self.table_path, buf.getvalue())
