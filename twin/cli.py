@@ -63,9 +63,7 @@ def eval_cmd(
         raise typer.BadParameter("--overwrite and --resume need --out", param_hint="--out")
     if out is not None:
         try:
-            check_run_folder(out)
-            if overwrite and resume:
-                raise RunFolderError("choose --resume (continue the run) or --overwrite (start again), not both")
+            check_run_folder(out, overwrite=overwrite, resume=resume)
         except RunFolderError as exc:
             raise typer.BadParameter(str(exc), param_hint="--out") from exc
     options = {k: v for k, v in (("nfe", nfe), ("sampler", sampler), ("checkpoint", checkpoint)) if v is not None}
@@ -312,6 +310,9 @@ def validate_cmd(
     sampler: str | None = typer.Option(None, help="Diffusion sampler of the teacher: 'ddpm' or 'ddim' (ODE)."),
     checkpoint: Path | None = typer.Option(None, help="Weights stem (.safetensors/.json) instead of the shipped ones."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
+    video: Path | None = typer.Option(None, help="MP4 of every episode run, in order (top-down, overlays; "
+                                      "see `twin render` for one episode with more options)."),
+    rerun: Path | None = typer.Option(None, help="Rerun recording (.rrd) of every episode run."),
 ) -> None:
     """Validate a policy in the MuJoCo twin's closed loop (perception, latency, wheels, physics)."""
     from policies.base import make_policy
@@ -340,9 +341,7 @@ def validate_cmd(
         raise typer.BadParameter("--overwrite and --resume need --out", param_hint="--out")
     if out is not None:
         try:
-            check_run_folder(out)
-            if overwrite and resume:
-                raise RunFolderError("choose --resume (continue the run) or --overwrite (start again), not both")
+            check_run_folder(out, overwrite=overwrite, resume=resume)
         except RunFolderError as exc:
             raise typer.BadParameter(str(exc), param_hint="--out") from exc
     options = {k: v for k, v in (("nfe", nfe), ("sampler", sampler), ("checkpoint", checkpoint)) if v is not None}
@@ -374,6 +373,7 @@ def validate_cmd(
         "weights_sha256": getattr(pol, "metadata", {}).get("weights_sha256"),
         "episodes": episodes, "seed": seed, "loop_config": cfg.to_dict(),
     }
+    observers = _viz_observers(video, rerun)
     folder = None
     if out is not None:
         try:
@@ -382,22 +382,27 @@ def validate_cmd(
             raise typer.BadParameter(str(exc), param_hint="--out") from exc
     try:
         if folder is None:
-            result = validate(pol, cfg, episodes=episodes, seed=seed, progress=progress)
+            result = validate(pol, cfg, episodes=episodes, seed=seed, progress=progress, observers=observers)
         else:
             with folder:
-                result = validate(pol, cfg, episodes=episodes, seed=seed, progress=progress, folder=folder)
+                result = validate(pol, cfg, episodes=episodes, seed=seed, progress=progress, folder=folder,
+                                  observers=observers)
                 timers = result.timers.as_dict()
                 folder.finish(result.summary, provenance={
                     "machine": machine_info(), "episodes_run": result.episodes_run,
                     "episodes_resumed": episodes - result.episodes_run, "timing": timers,
                     "real_time_factor": timers["sim_s"] / max(timers["total_s"], 1e-9)})
     except KeyboardInterrupt:
+        for o in observers:
+            o.close()
         if folder is None:
             console.print("interrupted: nothing saved (no --out)")
         else:
             console.print(f"interrupted: {len(folder.done)} of {episodes} episodes are saved in {out}; "
                           "the same command with --resume continues")
         raise typer.Exit(130) from None
+    for o in observers:
+        o.close()
     _print_validation(result.summary, title=f"{policy} | twin {wheels} | {perception} | {device_profile} latency | "
                       f"{scenario} {humans} humans | {'invisible' if invisible else 'visible'} | "
                       f"{episodes} episodes, seed {seed}")
@@ -506,6 +511,31 @@ def render_cmd(
     console.print(f"{policy} seed {seed} episode {episode}: {outcome} at {record.duration_s:.2f} s; "
                   f"{rec.frames} frames ({width}x{height}, {camera}, {backend}) in {rec.render_s:.1f} s "
                   f"({rec.frames / max(rec.render_s, 1e-9):.1f} fps) -> {out}" + (f", {rerun}" if rerun else ""))
+
+
+def _viz_observers(video: Path | None, rerun: Path | None) -> list:
+    """Video / rerun loop observers for --video / --rerun, their paths and GL checked before any work."""
+    from twin.paths import OutputPathError, check_output_file
+
+    observers = []
+    if video is not None:
+        from twin.viz.video import GLBackendError, VideoRecorder, select_backend
+
+        try:
+            check_output_file(video, suffixes=(".mp4",))
+            select_backend()
+        except (OutputPathError, GLBackendError) as exc:
+            raise typer.BadParameter(str(exc), param_hint="--video") from exc
+        observers.append(VideoRecorder(video))
+    if rerun is not None:
+        try:
+            check_output_file(rerun, suffixes=(".rrd",))
+        except OutputPathError as exc:
+            raise typer.BadParameter(str(exc), param_hint="--rerun") from exc
+        from twin.viz.rerun_log import RerunRecorder
+
+        observers.append(RerunRecorder(rerun))
+    return observers
 
 
 @app.command("policies")

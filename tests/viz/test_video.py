@@ -133,3 +133,21 @@ def test_render_cli(tmp_path, gl_backend):
     for args in (["--camera", "side"], ["--out", "/proc/x.mp4"], ["--out", str(tmp_path / "x.avi")]):
         res = runner.invoke(app, ["render", "--out", str(out), *args])
         assert res.exit_code == 2, (args, res.output)
+
+
+def test_validate_writes_video_and_rerun_of_every_episode(tmp_path, gl_backend):
+    import imageio.v3 as iio
+    import rerun.chunk as rc
+
+    from twin.cli import app
+
+    runner = CliRunner()
+    mp4, rrd = tmp_path / "val.mp4", tmp_path / "val.rrd"
+    res = runner.invoke(app, ["validate", "--policy", "orca", "--episodes", "2", "--wheels", "fast", "--humans", "2",
+                              "--device-profile", "zero", "--video", str(mp4), "--rerun", str(rrd), "--no-progress"])
+    assert res.exit_code == 0, res.output
+    assert iio.improps(mp4).shape[1:] == (480, 640, 3)
+    entities = {ch.entity_path.split("/")[1] for ch in rc.RrdReader(str(rrd)).store().stream()}
+    assert {"seed0_ep0", "seed0_ep1"} <= entities
+    res = runner.invoke(app, ["validate", "--policy", "orca", "--episodes", "1", "--video", "/proc/v.mp4"])
+    assert res.exit_code == 2 and "--video" in res.output
