@@ -149,12 +149,16 @@ def test_unusable_out_paths_are_refused_before_any_work(monkeypatch, tmp_path):
     assert result.exit_code == 2 and "not both" in _flat(result.output)
 
 
-def test_existing_results_are_kept_unless_overwrite_and_resume_checks_the_config(tmp_path):
+def test_existing_results_are_kept_unless_overwrite_and_resume_checks_the_config(monkeypatch, tmp_path):
+    import policies.base
+
     out = str(tmp_path / "run")
     base = ["eval", "--policy", "orca", "--episodes", "6", "--no-progress", "--out", out]
     assert CliRunner().invoke(app, base).exit_code == 0
     before = (tmp_path / "run" / "summary.json").read_bytes()
-    again = CliRunner().invoke(app, [*base, "--seed", "1"])
+    with monkeypatch.context() as m:  # refused before the policy is even built
+        m.setattr(policies.base, "make_policy", lambda *a, **k: pytest.fail("policy built before the check"))
+        again = CliRunner().invoke(app, [*base, "--seed", "1"])
     assert again.exit_code == 2 and "--overwrite" in _flat(again.output)
     assert (tmp_path / "run" / "summary.json").read_bytes() == before
     other = CliRunner().invoke(app, [*base, "--seed", "1", "--resume"])

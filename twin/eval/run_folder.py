@@ -27,8 +27,9 @@ API::
 ``open_run_folder`` raises :class:`RunFolderError` (a ValueError with a one-line message) for a path
 that is a file or unwritable, a folder holding results without ``overwrite``/``resume``, both flags
 at once, a ``resume`` whose stored config differs, a damaged journal, or a folder in use by another
-process (an exclusive lock is held while the folder is open). ``check_run_folder`` performs the path
-checks alone. ``atomic_write_text`` / ``atomic_write_json`` are the rename-into-place writers.
+process (an exclusive lock is held while the folder is open). ``check_run_folder(path, overwrite=,
+resume=)`` performs the checks that need no config, before anything is loaded.
+``atomic_write_text`` / ``atomic_write_json`` are the rename-into-place writers.
 """
 
 from __future__ import annotations
@@ -112,12 +113,23 @@ def config_differences(stored: Any, given: Any, prefix: str = "") -> list[str]:
     return [] if same else [f"{prefix.rstrip('.')}: folder has {stored!r}, now {given!r}"]
 
 
-def check_run_folder(path: str | os.PathLike) -> Path:
-    """The path checks of :func:`open_run_folder` alone (folder or creatable, writable)."""
+def check_run_folder(path: str | os.PathLike, *, overwrite: bool = False, resume: bool = False,
+                     name: str = "episodes") -> Path:
+    """The checks of :func:`open_run_folder` that need no config: usable path, flags, existing results.
+
+    Cheap and side-effect free: call it before loading anything, then ``open_run_folder`` (which repeats it).
+    """
+    if overwrite and resume:
+        raise RunFolderError("choose --resume (continue the run) or --overwrite (start again), not both")
     try:
-        return check_output_dir(path)
+        p = check_output_dir(path)
     except OutputPathError as err:
         raise RunFolderError(str(err)) from err
+    existing = [f for f in _run_files(p, name) if f.exists()]
+    if existing and not (overwrite or resume):
+        raise RunFolderError(f"{p} already holds a run ({', '.join(f.name for f in existing)}); "
+                             "pass --resume to continue it or --overwrite to replace it")
+    return p
 
 
 class RunFolder:
@@ -238,14 +250,9 @@ def open_run_folder(
     name: str = "episodes", key: str = "episode_id", fsync: bool = True,
 ) -> RunFolder:
     """Check, create or reopen the run folder `path` for `config` (see the module docstring)."""
-    if overwrite and resume:
-        raise RunFolderError("choose --resume (continue the run) or --overwrite (start again), not both")
-    p = check_run_folder(path)
+    p = check_run_folder(path, overwrite=overwrite, resume=resume, name=name)
     config = canonical(config)
     existing = [f for f in _run_files(p, name) if f.exists()]
-    if existing and not (overwrite or resume):
-        raise RunFolderError(f"{p} already holds a run ({', '.join(f.name for f in existing)}); "
-                             "pass --resume to continue it or --overwrite to replace it")
     p.mkdir(parents=True, exist_ok=True)
     lock_fd = _lock(p)
     try:
