@@ -39,8 +39,10 @@ and the last one now, so the scan is stamped ``(n - 1) * time_increment`` (18.7 
 as ROS drivers stamp the first beam. With ``model_skew`` each beam is cast from the sensor pose
 at its own time, extrapolated back from the site's current linear and angular velocity: the yaw
 exactly per beam, the position per chunk of ``skew_chunks`` beams (at 1 m/s the position error is
-at most 1.9 cm / chunks / 2). At 1.5 rad/s of yaw the skew moves a point at 5 m by up to 14 cm,
-so it matters while turning; at the holonomic policies' usual wz = 0 it is the 1.9 cm of travel.
+at most 1.9 cm / chunks / 2: 2.3 mm with the default 4 chunks). At 1.5 rad/s of yaw the skew
+moves a point at 5 m by up to 14 cm, so it matters while turning; at the holonomic policies'
+usual wz = 0 it is the 1.9 cm of travel. Perception does not de-skew (a robot may; ours uses the
+odometry pose of the scan's end, so the skew is part of the perception error it reports).
 Not modelled: the pedestrians' own motion during the scan (at most 1.9 cm at 1 m/s, inside the
 range noise): the world is frozen at the physics state of the call.
 """
@@ -93,7 +95,7 @@ class LidarConfig:
     steps_per_revolution: int = 1440
     miss_value: str = "max"
     model_skew: bool = True
-    skew_chunks: int = 8
+    skew_chunks: int = 4
     site: str = "rover/lidar"
     noise: LidarNoise = LidarNoise()
 
