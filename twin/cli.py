@@ -301,7 +301,8 @@ def validate_cmd(
                                    "or 'ground-truth'."),
     wheels: str = typer.Option("rollers", help="'rollers' (10 passive rollers per wheel) or 'fast' (capsules)."),
     device_profile: str = typer.Option("jetson-agx-orin", help="Action latency: 'jetson-agx-orin' (the paper's "
-                                       "robot computer), 'zero', or 'live' (this machine's measured time)."),
+                                       "robot computer), 'zero', 'live' (this machine's measured time) or "
+                                       "'fixed:SECONDS'."),
     out: Path | None = typer.Option(None, help="Run folder: config.json, episodes.jsonl (as episodes finish), "
                                     "episodes.csv, provenance.json and summary.json (last)."),
     overwrite: bool = typer.Option(False, help="Replace the results already in --out."),
