@@ -539,6 +539,70 @@ def _viz_observers(video: Path | None, rerun: Path | None) -> list:
     return observers
 
 
+@app.command("sweep")
+def sweep_cmd(
+    out: Path = typer.Option(..., help="Sweep folder: sweep.json, cells/, sweep.csv, timing.json, plots/. "
+                             "The same command again resumes it."),
+    config: Path | None = typer.Option(None, help="TOML/JSON grid (keys as the flags: worlds, policies, scenarios, "
+                                       "humans, visibility, wheels, perception, seeds, episodes, device_profile); "
+                                       "flags given on the command line override it."),
+    worlds: str | None = typer.Option(None, help="Comma list: kinematic (twin eval cells), twin (twin validate)."),
+    policies: str | None = typer.Option(None, help="Comma list of registered policies."),
+    scenarios: str | None = typer.Option(None, help="Comma list: circle, square."),
+    humans: str | None = typer.Option(None, help="Comma list of human counts."),
+    visibility: str | None = typer.Option(None, help="Comma list: visible, invisible."),
+    wheels: str | None = typer.Option(None, help="Comma list (twin cells): rollers, fast."),
+    perception: str | None = typer.Option(None, help="Comma list (twin cells): ground-truth, lidar."),
+    seeds: str | None = typer.Option(None, help="Comma list of seeds."),
+    episodes: int | None = typer.Option(None, min=1, help="Episodes per cell (default 100)."),
+    device_profile: str | None = typer.Option(None, help="Latency profile of twin cells (default jetson-agx-orin)."),
+    workers: int = typer.Option(1, min=1, help="Parallel worker processes on this machine."),
+    ray_address: str | None = typer.Option(None, help="Run cells as Ray tasks on this cluster (host:port, "
+                                           "ray://host:port, or 'local' for a Ray instance started here)."),
+    overwrite: bool = typer.Option(False, help="Replace a different sweep already in --out."),
+    progress: bool = typer.Option(True, help="Show a progress bar."),
+) -> None:
+    """Run a grid of evaluations (policies x scenarios x humans x visibility x wheels x perception x seeds)."""
+    from twin.eval.sweep import SweepError, SweepGrid, check_ray_address, prepare_folder, run_sweep
+
+    flags = {"worlds": worlds, "policies": policies, "scenarios": scenarios, "humans": humans,
+             "visibility": visibility, "wheels": wheels, "perception": perception, "seeds": seeds}
+    try:
+        data = SweepGrid.from_file(config).to_dict() if config is not None else {}
+        for key, value in flags.items():
+            if value is not None:
+                items = [v.strip() for v in value.split(",") if v.strip()]
+                data[key] = [int(v) for v in items] if key in ("humans", "seeds") else items
+        if episodes is not None:
+            data["episodes"] = episodes
+        if device_profile is not None:
+            data["device_profile"] = device_profile
+        grid = SweepGrid.from_dict(data)
+        from policies.base import available_policies
+        from twin.latency import LatencyModel
+
+        unknown = [p for p in grid.policies if p not in available_policies()]
+        if unknown:
+            raise SweepError(f"unknown policies {unknown}; available: {', '.join(available_policies())}")
+        if "twin" in grid.worlds:
+            LatencyModel.parse(grid.device_profile)
+        if ray_address is not None:
+            import importlib.util
+
+            if importlib.util.find_spec("ray") is None:
+                raise SweepError("--ray-address needs ray: pip install 'crowdtwin[cluster]'")
+            check_ray_address(ray_address)
+        prepare_folder(out, grid, overwrite)
+    except (SweepError, ValueError) as exc:
+        raise typer.BadParameter(" ".join(str(exc).split())) from exc
+    cells = grid.cells()
+    console.print(f"sweep: {len(cells)} cells of {grid.episodes} episodes, {workers} worker(s)"
+                  + (f", Ray at {ray_address}" if ray_address else ""))
+    result = run_sweep(grid, out, workers=workers, ray_address=ray_address, overwrite=overwrite, progress=progress)
+    console.print(f"{result.cells_run} cells run, {result.cells_skipped} already done, {result.wall_s:.1f} s; "
+                  f"wrote {result.csv_path} and {out / 'plots'}")
+
+
 @app.command("policies")
 def policies_cmd() -> None:
     """List the registered policies."""
