@@ -54,6 +54,7 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+from numba import njit
 
 from twin.contracts import LaserScan
 from twin.validation import require_choice, require_in_range, require_int, require_non_negative, require_positive
@@ -153,7 +154,6 @@ class Lidar:
         self.angle_min = -half
         self.angle_increment = math.radians(config.resolution_deg)
         self._angles = self.angle_min + self.angle_increment * np.arange(n)
-        self._local = np.stack([np.cos(self._angles), np.sin(self._angles), np.zeros(n)], axis=1)
         # Beam i is taken (n - 1 - i) * time_increment before the last one (taken now).
         self._dt_beam = (np.arange(n) - (n - 1)) * config.time_increment_s
         self._chunks = np.array_split(np.arange(n), config.skew_chunks if config.model_skew else 1)
@@ -170,17 +170,13 @@ class Lidar:
         model, data, cfg = self.model, self.data, self.config
         origin = data.site_xpos[self._site]
         rot = data.site_xmat[self._site].reshape(3, 3)
-        vec = self._local @ rot.T  # world-frame beam directions (the scan plane tilts with the rover)
+        wz, lin = 0.0, self._vel[3:]
         if cfg.model_skew:
             mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_SITE, self._site, self._vel, 0)
-            wz = self._vel[2]
-            if wz != 0.0:
-                a = wz * self._dt_beam
-                c, s = np.cos(a), np.sin(a)
-                x, y = vec[:, 0].copy(), vec[:, 1].copy()
-                vec[:, 0] = c * x - s * y
-                vec[:, 1] = s * x + c * y
-            lin = self._vel[3:]
+            wz = float(self._vel[2])
+        # World-frame beam directions (the scan plane tilts with the rover), each turned back by the
+        # yaw the rover made since that beam was taken.
+        vec = _beam_directions(self._angles, rot, wz * self._dt_beam)
         geom, dist = self._geom, self._dist
         for idx in self._chunks:
             i0, i1 = int(idx[0]), int(idx[-1]) + 1
@@ -189,7 +185,7 @@ class Lidar:
             else:
                 pnt = origin
             mujoco.mj_multiRay(
-                model, data, np.ascontiguousarray(pnt, dtype=np.float64), np.ascontiguousarray(vec[i0:i1]).ravel(),
+                model, data, np.ascontiguousarray(pnt, dtype=np.float64), vec[i0:i1].ravel(),
                 LIDAR_GEOMGROUP, 1, -1, geom[i0:i1], dist[i0:i1], None, i1 - i0, cfg.range_max_m,
             )
         hit = (geom >= 0) & (dist <= cfg.range_max_m)
@@ -205,29 +201,60 @@ class Lidar:
 
 
 def apply_noise(true_ranges: np.ndarray, config: LidarConfig, rng: np.random.Generator) -> np.ndarray:
-    """Noisy float32 ranges from noise-free ones (inf = nothing within range_max); see the module docstring."""
+    """Noisy float32 ranges from noise-free ones (inf = nothing within range_max); see the module docstring.
+
+    The draws come from `rng` in numpy (one normal and four uniforms per beam, where needed); a
+    compiled kernel applies them.
+    """
     noise = config.noise
-    r = np.array(true_ranges, dtype=np.float64)
-    n = r.shape[0]
-    miss = ~np.isfinite(r)
-    if noise.mixed_pixel_prob > 0.0 and n > 1:
-        a, b = r[:-1], r[1:]
-        both = ~(miss[:-1] | miss[1:])
-        with np.errstate(invalid="ignore"):  # inf - inf at misses, masked by `both`
-            edge = np.flatnonzero(both & (np.abs(b - a) > noise.mixed_pixel_jump_m))
-        if edge.size:
-            draw = rng.random((edge.size, 3))
-            edge_mixed = edge[draw[:, 0] < noise.mixed_pixel_prob]
-            side = (draw[draw[:, 0] < noise.mixed_pixel_prob, 1] < 0.5).astype(np.int64)
-            frac = draw[draw[:, 0] < noise.mixed_pixel_prob, 2]
-            lo, hi = r[edge_mixed], r[edge_mixed + 1]
-            r[edge_mixed + side] = lo + frac * (hi - lo)
-    if noise.range_std_m > 0.0:
-        r = r + rng.normal(0.0, noise.range_std_m, n)
-    if noise.range_quantum_m > 0.0:
-        r = np.round(r / noise.range_quantum_m) * noise.range_quantum_m
-    r = np.maximum(r, 0.0)
-    r[miss] = config.range_max_m if config.miss_value == "max" else np.inf
-    if noise.dropout_prob > 0.0:
-        r[rng.random(n) < noise.dropout_prob] = np.nan
-    return r.astype(np.float32)
+    truth = np.ascontiguousarray(true_ranges, dtype=np.float64)
+    n = truth.shape[0]
+    normal = rng.standard_normal(n) if noise.range_std_m > 0.0 else np.zeros(0)
+    uniform = rng.random((n, 4)) if (noise.dropout_prob > 0.0 or noise.mixed_pixel_prob > 0.0) else np.zeros((0, 4))
+    miss = config.range_max_m if config.miss_value == "max" else np.inf
+    return _noise_kernel(truth, noise.range_std_m, noise.range_quantum_m, noise.dropout_prob, noise.mixed_pixel_prob,
+                         noise.mixed_pixel_jump_m, miss, normal, uniform)
+
+
+@njit(cache=True)
+def _beam_directions(angles, rot, yaw_back):
+    n = angles.shape[0]
+    vec = np.empty((n, 3))
+    for i in range(n):
+        ca, sa = math.cos(angles[i]), math.sin(angles[i])
+        x = rot[0, 0] * ca + rot[0, 1] * sa
+        y = rot[1, 0] * ca + rot[1, 1] * sa
+        z = rot[2, 0] * ca + rot[2, 1] * sa
+        if yaw_back[i] != 0.0:
+            c, s = math.cos(yaw_back[i]), math.sin(yaw_back[i])
+            x, y = c * x - s * y, s * x + c * y
+        vec[i, 0], vec[i, 1], vec[i, 2] = x, y, z
+    return vec
+
+
+@njit(cache=True)
+def _noise_kernel(truth, std, quantum, drop_p, mix_p, jump, miss_value, normal, uniform):
+    n = truth.shape[0]
+    r = truth.copy()
+    if mix_p > 0.0:
+        # Mixed pixels, from the noise-free neighbours: u0 decides, u1 picks the side, u2 the mix.
+        for i in range(n - 1):
+            a, b = truth[i], truth[i + 1]
+            if math.isfinite(a) and math.isfinite(b) and abs(b - a) > jump and uniform[i, 0] < mix_p:
+                j = i + 1 if uniform[i, 1] < 0.5 else i
+                r[j] = a + uniform[i, 2] * (b - a)
+    out = np.empty(n, np.float32)
+    for i in range(n):
+        if not math.isfinite(truth[i]):
+            v = miss_value
+        else:
+            v = r[i]
+            if std > 0.0:
+                v += std * normal[i]
+            if quantum > 0.0:
+                v = np.round(v / quantum) * quantum
+            v = max(v, 0.0)
+        if drop_p > 0.0 and uniform[i, 3] < drop_p:
+            v = np.nan
+        out[i] = v
+    return out
