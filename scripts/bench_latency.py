@@ -8,7 +8,8 @@ action for every policy), after a warm-up. Each repeat times ``--actions`` calls
 the policies interleaved repeat by repeat, so load on the shared machine hits all of them alike;
 the JSON reports the median over repeats of the mean, p99 and max (and every repeat). Batch
 padding for batch invariance (``policies.batch_invariance``) is switched off: at batch 1 it would
-compute 16 rows.
+compute 16 rows. Students are timed in their default torch runtime (``policies``) and in the NumPy
+runtime (``numpy_runtime``, ``make_policy(name, runtime="numpy")``).
 """
 
 from __future__ import annotations
@@ -56,6 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--actions", type=int, default=2000)
     p.add_argument("--warmup", type=int, default=200)
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--no-numpy", action="store_true", help="skip the students' NumPy runtime")
     p.add_argument("--policies", nargs="+", default=[n for n, _, _ in POLICIES], choices=[n for n, _, _ in POLICIES])
     args = p.parse_args(argv)
     if args.actions < 100 or args.warmup < 0 or args.repeats < 1:
@@ -76,6 +78,8 @@ def main(argv: list[str] | None = None) -> int:
             if hasattr(pol, "batch_invariant"):
                 pol.batch_invariant = False
             policies[name] = pol
+            if reg != "teacher_qsm" and not args.no_numpy:
+                policies[f"{name}[numpy]"] = make_policy(reg, runtime="numpy", **opts)
     gen = np.random.default_rng(0)
     for pol in policies.values():
         for i in range(args.warmup):
@@ -98,23 +102,30 @@ def main(argv: list[str] | None = None) -> int:
                                         "batch_invariant_padding": False,
                                         "states": "64 recorded circle-crossing states, 5 humans, cycled"},
            "command": "python " + " ".join(["scripts/bench_latency.py", *sys.argv[1:]])}
+    out["numpy_runtime"] = {}
     for name, reps in times.items():
-        reg, opts = next((r, o) for n, r, o in POLICIES if n == name)
-        out["policies"][name] = {
+        base = name.removesuffix("[numpy]")
+        reg, opts = next((r, o) for n, r, o in POLICIES if n == base)
+        block = out["numpy_runtime"] if name.endswith("[numpy]") else out["policies"]
+        block[base] = {
             "mean_ms": float(np.median([r.mean() for r in reps])),
             "p99_ms": float(np.median([np.percentile(r, 99) for r in reps])),
             "max_ms": float(np.median([r.max() for r in reps])),
-            "nfe": int(policies[name].nfe), "registry": reg, "options": opts,
+            "nfe": int(policies[name].nfe), "registry": reg,
+            "options": {**opts, **({"runtime": "numpy"} if name.endswith("[numpy]") else {})},
             "repeats": [{"mean_ms": float(r.mean()), "p99_ms": float(np.percentile(r, 99)), "max_ms": float(r.max())}
                         for r in reps]}
-    if "teacher_qsm" in out["policies"] and "student_flow" in out["policies"]:
-        out["speedup_student_flow_vs_teacher_qsm"] = (out["policies"]["teacher_qsm"]["mean_ms"]
-                                                      / out["policies"]["student_flow"]["mean_ms"])
+    if "teacher_qsm" in out["policies"]:
+        ref = out["policies"]["teacher_qsm"]["mean_ms"]
+        out["speedup_vs_teacher_qsm_mean"] = {
+            **{n: ref / v["mean_ms"] for n, v in out["policies"].items()},
+            **{f"{n}[numpy]": ref / v["mean_ms"] for n, v in out["numpy_runtime"].items()}}
     out["machine"] = machine_info()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=2) + "\n")
-    print(json.dumps({k: {kk: round(vv, 3) for kk, vv in v.items() if kk.endswith("_ms")}
-                      for k, v in out["policies"].items()}, indent=1))
+    for block in ("policies", "numpy_runtime"):
+        print(block, json.dumps({k: {kk: round(vv, 3) for kk, vv in v.items() if kk.endswith("_ms")}
+                                 for k, v in out[block].items()}, indent=1))
     print(f"wrote {args.out}")
     return 0
 

@@ -233,9 +233,54 @@ def trajectories(scenes, labels, rollouts: int, seed: int, out: Path) -> list[Pa
     return paths
 
 
+def curves(run_dir: Path, out: Path) -> Path:
+    """Learning curves of every stage of a distillation run: held-out loss and validation success."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    stages = sorted(p.parent.name for p in run_dir.glob("*/metrics.csv"))
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
+    merged = []
+    for stage in stages:
+        with open(run_dir / stage / "metrics.csv") as f:
+            rows = list(csv.DictReader(f))
+        merged += [{"stage": stage, **r} for r in rows]
+        it = [int(r["iteration"]) for r in rows]
+        loss = [float(r["val_loss"]) for r in rows]
+        # Losses differ in kind (NLL in nats, squared velocity error): each curve relative to its final value.
+        axes[0].plot(it, np.array(loss) - loss[-1], label=stage)
+        pts = [(int(r["iteration"]), float(r["val_success"])) for r in rows if r.get("val_success")]
+        if pts:
+            axes[1].plot(*zip(*pts), marker="o", label=stage)
+    axes[0].set_yscale("symlog", linthresh=1e-3)
+    axes[0].set_xlabel("iteration")
+    axes[0].set_ylabel("held-out loss minus its final value")
+    axes[1].set_xlabel("iteration")
+    axes[1].set_ylabel("validation success (circle 15 visible + square 20 invisible)")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(f"Distillation learning curves ({run_dir.name})")
+    fig.tight_layout()
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "learning_curves.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    keys: list[str] = []
+    for r in merged:
+        keys += [k for k in r if k not in keys]
+    with open(out / "learning_curves.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(merged)
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("what", nargs="+", choices=["figures", "trajectories"])
+    p.add_argument("what", nargs="+", choices=["figures", "trajectories", "curves"])
     p.add_argument("--episodes", type=int, default=500)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quick", action="store_true", help="50 episodes a point on 3 scenes (a separate output folder)")
@@ -243,6 +288,8 @@ def main(argv: list[str] | None = None) -> int:
                    choices=[lab for lab, _, _ in POLICIES])
     p.add_argument("--out", type=Path, default=None)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--run-dir", type=Path, default=None, help="distillation run for 'curves' (default: the "
+                   "run of the shipped teacher, runs/distill/<sha[:12]>)")
     args = p.parse_args(argv)
     if args.episodes < 2:
         p.error(f"--episodes must be >= 2, got {args.episodes}")
@@ -263,6 +310,14 @@ def main(argv: list[str] | None = None) -> int:
         traj = (("circle", 10, "visible", 3), ("square", 20, "invisible", 1)) if not args.quick else \
             (("circle", 10, "visible", 3),)
         trajectories(traj, args.policies, 10, args.seed, out)
+    if "curves" in args.what:
+        from policies.checkpoint import read_metadata
+
+        sha = read_metadata(ROOT / "policies" / "checkpoints" / "teacher_qsm")["weights_sha256"]
+        run_dir = args.run_dir or ROOT / "runs" / "distill" / sha[:12]
+        if not run_dir.is_dir():
+            p.error(f"--run-dir {run_dir} does not exist")
+        print(f"wrote {curves(run_dir, out)}")
     from twin.eval.runner import machine_info
 
     record.update(wall_s=round(time.perf_counter() - t0, 1), machine=machine_info())

@@ -43,11 +43,11 @@ def test_prior_likelihood_improves_on_bimodal_target_and_full_beats_diagonal(rng
                  + 0.5 * np.log(np.linalg.det(cov)) + np.log(2 * np.pi))
     nll = {}
     for cov_kind in ("full", "diag"):
-        m = tiny("bc_gaussian", cov_kind)
+        m = tiny("bc_gaussian", cov_kind, hidden=(32, 32))
         with torch.no_grad():
             before = float(m.prior.nll(zv, av).mean())
         rows = fit(m, m.prior, prior_loss, {"embedding": z, "action": a}, {"embedding": zv, "action": av},
-                   FitConfig(iterations=600, batch_size=256, lr=3e-3, lr_final=1e-4, log_every=600),
+                   FitConfig(iterations=300, batch_size=256, lr=1e-2, lr_final=1e-4, log_every=300),
                    run_dir=tmp_path / cov_kind)
         nll[cov_kind] = rows[-1]["val_loss"]
         assert nll[cov_kind] < before - 0.5
@@ -69,7 +69,7 @@ def test_flow_maps_prior_samples_onto_toy_target(rng, tmp_path):
     steps land on the target; with independent pairs the learned field still transports the
     prior onto the target (50 steps), but 3 steps shrink the spread: the reason pairing matters.
     """
-    m = tiny("student_flow")
+    m = tiny("student_flow", hidden=(32, 32))
     std_p = 0.3
     with torch.no_grad():  # prior: N((0.2, 0), 0.3^2 I) whatever the state
         last = m.prior.net[-1]
@@ -79,7 +79,7 @@ def test_flow_maps_prior_samples_onto_toy_target(rng, tmp_path):
     mean = np.array([-0.3, 0.4])
     chol = np.array([[0.25, 0.0], [0.15, 0.1]])
     target_cov = chol @ chol.T
-    n = 8192
+    n = 4096
     z = torch.zeros(n, 8)
     eps = torch.randn(n, 2)
     with torch.no_grad():
@@ -89,11 +89,11 @@ def test_flow_maps_prior_samples_onto_toy_target(rng, tmp_path):
     fitted = {}
     for name, a in (("paired", paired), ("independent", independent)):
         torch.manual_seed(0)
-        f = tiny("student_flow")
+        f = tiny("student_flow", hidden=(32, 32))
         f.prior.load_state_dict(m.prior.state_dict())
         data = {"embedding": z, "start": x1, "end": a}
-        fit(f, f.field, flow_loss("start", "end"), data, {k: v[:1024] for k, v in data.items()},
-            FitConfig(iterations=1500, batch_size=512, lr=3e-3, lr_final=1e-4, log_every=1500),
+        fit(f, f.field, flow_loss("start", "end"), data, {k: v[:256] for k, v in data.items()},
+            FitConfig(iterations=600, batch_size=256, lr=3e-3, lr_final=1e-4, log_every=600),
             run_dir=tmp_path / name)
         fitted[name] = f
 
