@@ -89,3 +89,18 @@ def test_errors_before_work(tmp_path):
     assert res.exit_code == 2 and "another sweep" in " ".join(res.output.split())
     with pytest.raises(SweepError, match="unreachable"):
         check_ray_address("127.0.0.1:1", timeout_s=1.0)
+
+
+@pytest.mark.heavy
+def test_ray_local_instance_gives_the_same_csv(tmp_path):
+    pytest.importorskip("ray")
+    import ray
+
+    grid = SweepGrid(policies=("orca",), humans=(2, 4), episodes=10)
+    local = run_sweep(grid, tmp_path / "local", progress=False, plots=False)
+    try:
+        remote = run_sweep(grid, tmp_path / "ray", ray_address="local", progress=False, plots=False)
+    finally:
+        ray.shutdown()
+    assert remote.cells_run == 2
+    assert remote.csv_path.read_text() == local.csv_path.read_text()

@@ -276,7 +276,7 @@ def _run_ray(todo: list[Cell], address: str, batch_size: int, on_done) -> None:
     import ray  # optional: the `cluster` extra
 
     if not ray.is_initialized():
-        if address in ("local", "auto") and address == "local":
+        if address == "local":
             ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
         else:
             ray.init(address=address, log_to_driver=False)
