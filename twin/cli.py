@@ -106,7 +106,7 @@ def eval_cmd(
         if folder is None:
             console.print("interrupted: nothing saved (no --out)")
         else:
-            console.print(f"interrupted: {len(folder.done)} of {episodes} episodes are saved in {out}; "
+            console.print(f"interrupted: {len(folder.records)} of {episodes} episodes are saved in {out}; "
                           "the same command with --resume continues")
         raise typer.Exit(130) from None
     _print_summary(result.summary, title=f"{policy} | {scenario} {humans} humans | "
