@@ -767,7 +767,11 @@ def main(argv: list[str] | None = None) -> None:
 
 
 def plot_learning_curve(eval_csv: Path, png: Path) -> None:
-    """Success rate (periodic fixed-seed evaluation, NFE 100) against training wall-clock minutes."""
+    """Success rate (periodic fixed-seed evaluation, NFE 100) against training wall-clock minutes.
+
+    With several evaluation cells: one panel per visibility, a line per cell, and ORCA's success on
+    the same seeds (``eval_orca.csv`` beside the CSV) as a dashed level.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -780,6 +784,35 @@ def plot_learning_curve(eval_csv: Path, png: Path) -> None:
     if not rows:
         return
     minutes = [float(r["minutes"]) for r in rows]
+    cells = [k[len("success_"):-len("_visible")] for k in rows[0] if k.startswith("success_") and
+             k.endswith("_visible") and k != "success_visible"]
+    if cells:
+        orca = {}
+        orca_csv = eval_csv.with_name("eval_orca.csv")
+        if orca_csv.is_file():
+            with open(orca_csv) as f:
+                orca = {(r["cell"], r["visibility"]): float(r["success"]) for r in csv.DictReader(f)}
+        fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+        colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+        for ax, vis in zip(axes, ("visible", "invisible"), strict=True):
+            for i, cell in enumerate(cells):
+                color = colors[i % len(colors)]
+                ax.plot(minutes, [float(r.get(f"success_{cell}_{vis}") or "nan") for r in rows], "-o", ms=3,
+                        color=color, label=cell)
+                if (cell, vis) in orca:
+                    ax.axhline(orca[(cell, vis)], color=color, ls="--", lw=0.8, alpha=0.7)
+            ax.set_title(f"robot {vis} (dashed: ORCA, same seeds)", fontsize=9)
+            ax.set_xlabel("training wall-clock, minutes (one CPU core, shared)")
+            ax.grid(alpha=0.3)
+            ax.set_ylim(-0.02, 1.02)
+        axes[0].set_ylabel("success rate (validation seeds, NFE 100)")
+        axes[1].legend(fontsize=7, loc="lower right")
+        fig.suptitle("QSM teacher learning curve over crowd cells", fontsize=10)
+        fig.tight_layout()
+        png.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(png, dpi=120)
+        plt.close(fig)
+        return
     fig, ax = plt.subplots(figsize=(6.5, 3.8))
     for vis, color in (("visible", "tab:blue"), ("invisible", "tab:orange")):
         ax.plot(minutes, [float(r[f"success_{vis}"]) for r in rows], "-o", ms=3, color=color,
@@ -790,11 +823,11 @@ def plot_learning_curve(eval_csv: Path, png: Path) -> None:
     ax.text(minutes[0] / 2, 0.5, "ORCA demos,\nBC, critic", ha="center", va="center", fontsize=7, rotation=90)
     ax.set_xlim(0.0, max(minutes) * 1.02)
     ax.set_xlabel("training wall-clock, minutes (one CPU core)")
-    ax.set_ylabel("rate (mean over the evaluation cells)")
+    ax.set_ylabel("rate")
     ax.set_ylim(-0.02, 1.02)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="center right")
-    ax.set_title("QSM teacher learning curve (fixed validation seeds, NFE 100 DDPM)", fontsize=9)
+    ax.set_title("QSM teacher learning curve (fixed evaluation seeds, NFE 100 DDPM)", fontsize=9)
     fig.tight_layout()
     png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png, dpi=120)
