@@ -11,8 +11,9 @@ odometry). Episode ``k`` of ``--seed`` is ``episode_scenario(config, seed, k)``.
 
 Timing: medians over all scans of one crowd size, one thread: ``raycast_ms`` (``Lidar.scan``:
 ray cast, skew and noise), ``perception_ms`` (detection + tracking + NavState), ``total_ms``
-(their per-scan sum). Writes the JSON of issue 11 to ``--out``, the counts and settings behind
-it to ``<out stem>_details.json`` and a figure of one scan to ``--figure``.
+(their per-scan sum); the details file adds the same medians in thread CPU time, which a
+loaded machine does not inflate. Writes the JSON of issue 11 to ``--out``, the counts and
+settings behind it to ``<out stem>_details.json`` and a figure of one scan to ``--figure``.
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ def _orca_policy():
 
 def run_episode(world: TwinWorld, scenario, lidar_config: LidarConfig, detector: DetectorConfig,
                 tracker_config: TrackerConfig, seed: int, seconds: float, policy, snapshot_at: float | None = None):
-    """One episode; returns (metrics, raycast times, perception times, snapshot dict or None)."""
+    """One episode; returns (metrics, raycast and perception wall times, their CPU times, snapshot or None)."""
     step = world.reset(scenario, seed=seed)
     lidar = Lidar(world.model, world.data, lidar_config, rng=np.random.default_rng([seed, 11]))
     n = len(scenario.human_start)
@@ -65,7 +66,7 @@ def run_episode(world: TwinWorld, scenario, lidar_config: LidarConfig, detector:
     period = lidar_config.period_s
     scans_per_policy = round(POLICY_PERIOD_S / period)
     command = Command(vx=0.0, vy=0.0)
-    t_ray, t_perc = [], []
+    t_ray, t_perc, cpu = [], [], []
     snapshot = None
     goal = np.asarray(scenario.robot_goal, dtype=np.float64)
     for k in range(round(seconds / period)):
@@ -82,15 +83,16 @@ def run_episode(world: TwinWorld, scenario, lidar_config: LidarConfig, detector:
         if step.failure is not None:
             raise RuntimeError(f"physics failure: {step.failure.cause}")
         truth = step.truth
-        t0 = time.perf_counter()
+        c0, t0 = time.thread_time(), time.perf_counter()
         scan = lidar.scan()
-        t1 = time.perf_counter()
+        c1, t1 = time.thread_time(), time.perf_counter()
         dets = detect(scan, detector)
         tracks = tracker.update(dets, step.odometry_pose_world, truth.time_s, scan)
         estimate_navstate(step.odometry_pose_world, step.odometry_vel_robot, goal, tracks, estimator)
-        t2 = time.perf_counter()
+        c2, t2 = time.thread_time(), time.perf_counter()
         t_ray.append(t1 - t0)
         t_perc.append(t2 - t1)
+        cpu.append((c1 - c0, c2 - c1))
         # Ground truth, for the metrics only.
         pose = truth.robot_pose_world
         gt_robot = robot_from_world(truth.human_pos_world - pose[:2], pose[2])
@@ -104,7 +106,7 @@ def run_episode(world: TwinWorld, scenario, lidar_config: LidarConfig, detector:
                         "gt_vel_world": truth.human_vel_world.copy(), "visible": vis, "radius": radius}
         if np.linalg.norm(pose[:2] - goal) < scenario.robot_radius:
             break
-    return metrics, t_ray, t_perc, snapshot
+    return metrics, t_ray, t_perc, cpu, snapshot
 
 
 def plot_snapshot(snap: dict, path: Path, title: str) -> None:
@@ -188,15 +190,16 @@ def main(
 
     for n in humans:
         world = TwinWorld(TwinWorldConfig(scene=SceneConfig(wheels=wheels), step_s=lidar_config.period_s))
-        parts, ray, perc = [], [], []
+        parts, ray, perc, cpu = [], [], [], []
         for k in tqdm(range(episodes), desc=f"{n} humans", leave=False):
             scenario = episode_scenario(ScenarioConfig(kind="circle", num_humans=n), seed, k)
             snap_at = figure_time_s if (n == figure_humans and k == 0) else None
-            m, r, p, snap = run_episode(world, scenario, lidar_config, detector, tracker_config, seed * 1000 + k,
+            m, r, p, c, snap = run_episode(world, scenario, lidar_config, detector, tracker_config, seed * 1000 + k,
                                         seconds, policy, snap_at)
             parts.append(m)
             ray += r
             perc += p
+            cpu += c
             if snap is not None:
                 s = m.summary()
                 plot_snapshot(snap, figure, f"{n} pedestrians, seed {seed} episode {k}, t = {figure_time_s:g} s "
@@ -210,6 +213,10 @@ def main(
         details.append({"humans": n, "scans": len(ray), "track_seconds": summary["track_seconds"],
                         "counts": summary["counts"],
                         "total_ms_p90": round(float(np.percentile(ray_ms + perc_ms, 90)), 4),
+                        # CPU time of this thread (immune to being descheduled on a shared machine).
+                        "cpu_raycast_ms": round(1e3 * float(np.median([a for a, _ in cpu])), 4),
+                        "cpu_perception_ms": round(1e3 * float(np.median([b for _, b in cpu])), 4),
+                        "cpu_total_ms": round(1e3 * float(np.median([a + b for a, b in cpu])), 4),
                         "per_episode": [{key: p.summary()[key] for key in QUALITY_KEYS} for p in parts]})
         print(json.dumps(quality[-1]), json.dumps(timing[-1]), flush=True)
     prov = provenance()
