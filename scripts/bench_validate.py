@@ -10,7 +10,10 @@ compute) and the configurations are interleaved across repeats so a busy machine
 medians of the repeats. ``ms_per_sim_s``: wall-clock milliseconds per simulated second of physics
 (mj_step + wheel controller + crowd ORCA, inside TwinWorld.step), LiDAR ray cast, perception
 (detection, tracking, NavState estimate; the ground-truth NavState builder with ground truth), policy
-(act()), and other (the loop itself, episode rules, perception metrics against ground truth, resets).
+(act()), and other (the loop itself, episode rules, perception metrics against ground truth at 10 Hz,
+resets). A reference measured in the same repeat: the bare twin (TwinWorld.step with a constant command,
+no loop) over the same simulated time, which shows how busy the machine was (its idle figure is in the
+README's twin benchmark).
 """
 
 from __future__ import annotations
@@ -45,9 +48,20 @@ def run_once(policy, config, episodes: int, seed: int) -> dict:
         run_episode(world, policy, config, seed=seed, episode=k, timers=timers)
     d = timers.as_dict()
     sim = d["sim_s"]
+    # Reference in the same run: the bare twin (TwinWorld.step at 40 Hz calls, a constant command, no loop,
+    # no perception, no policy) over the same simulated time: what the physics alone gets on this machine now.
+    from twin.contracts import Command
+    from twin.crowd.scenarios import episode_scenario
+
+    world.reset(episode_scenario(config.scenario, seed, 0), seed=0)
+    calls = int(round(min(sim, 10.0) / config.perception_period_s))
+    tr = time.perf_counter()
+    for _ in range(calls):
+        world.step(Command(vx=0.3, vy=0.0, wz=0.0))
+    ref_rtf = calls * config.perception_period_s / (time.perf_counter() - tr)
     ms = {key: 1e3 * d[f"{key}_s"] / sim for key in ("physics", "lidar", "perception", "policy")}
     ms["other"] = 1e3 * d["total_s"] / sim - sum(ms.values())
-    return {"real_time_factor": sim / d["total_s"], "ms_per_sim_s": ms, "sim_s": sim}
+    return {"real_time_factor": sim / d["total_s"], "ms_per_sim_s": ms, "sim_s": sim, "reference_rtf": ref_rtf}
 
 
 def main() -> None:
@@ -100,6 +114,12 @@ def main() -> None:
         "method": {"repeats": args.repeats, "episodes_per_repeat": args.episodes, "seed": args.seed,
                    "simulated_s_per_repeat": {f"{w}/{n}/{p}": float(np.median([x['sim_s'] for x in rs]))
                                               for (w, n, p), rs in runs.items()},
+                   "reference_bare_twin_real_time_factor": {
+                       f"{w}/{n}/{p}": statistics.median(x["reference_rtf"] for x in rs)
+                       for (w, n, p), rs in runs.items()},
+                   "reference_note": "the bare twin (TwinWorld.step, constant command, no loop) measured in the same "
+                                     "repeat; README's idle-machine figures: rollers 20 pedestrians 59x, fast 152x",
+                   "perception_metrics_every": next(iter(configs.values())).perception_metrics_every,
                    "latency_profile": "zero", "torch_threads": 1, "wall_s": time.perf_counter() - t0,
                    "goals": {"rollers/20/lidar": ">= 20x", "fast/20/lidar": ">= 40x"}},
     }

@@ -120,6 +120,9 @@ class LoopConfig:
     heading_hold_gain_per_s: float = 1.0
     #: Padded human slots of the NavState (None: the scenario's number of humans).
     max_humans: int | None = None
+    #: Score perception against ground truth on every n-th scan (4: 10 Hz; 0: not at all). Scoring is
+    #: evaluation, not part of the robot's stack, and at 40 Hz it cost as much as the perception itself.
+    perception_metrics_every: int = 4
 
     def __post_init__(self) -> None:
         from twin.world.rover_model import DEFAULT_PHYSICS_DT_S
@@ -136,6 +139,9 @@ class LoopConfig:
             raise ValueError(f"LoopConfig.physics_dt_s must be in (0, 0.05] s, got {self.physics_dt_s!r}")
         if not (math.isfinite(self.heading_hold_gain_per_s) and self.heading_hold_gain_per_s >= 0):
             raise ValueError(f"LoopConfig.heading_hold_gain_per_s must be >= 0, got {self.heading_hold_gain_per_s!r}")
+        if not (isinstance(self.perception_metrics_every, int) and self.perception_metrics_every >= 0):
+            raise ValueError(f"LoopConfig.perception_metrics_every must be an int >= 0, got "
+                             f"{self.perception_metrics_every!r}")
         if self.max_humans is not None and self.max_humans < self.scenario.num_humans:
             raise ValueError(f"LoopConfig.max_humans={self.max_humans} is below scenario.num_humans="
                              f"{self.scenario.num_humans}")
@@ -342,6 +348,7 @@ class LidarEstimator:
         self._ped_geom = np.array([world.model.geom(f"{pedestrian_name(i)}_geom").id
                                    for i in range(len(scenario.human_radius))], dtype=np.int64)
         self.tracks = self.tracker.tracks()
+        self._scans = 0
 
     def sense(self, world, step) -> Perceived:
         from twin.perception.detection import detect
@@ -352,7 +359,10 @@ class LidarEstimator:
         detections = detect(scan, self.detector_config)
         self.tracks = self.tracker.update(detections, step.odometry_pose_world, step.truth.time_s)
         t2 = time.perf_counter()
-        self._score(step.truth, detections, self.tracks)
+        every = self.config.perception_metrics_every
+        if every and self._scans % every == 0:
+            self._score(step.truth, detections, self.tracks)
+        self._scans += 1
         self.lidar_s += t1 - t0
         self.metrics_s += time.perf_counter() - t2
         return Perceived(scan=scan, detections=detections, tracks=self.tracks)
@@ -366,7 +376,8 @@ class LidarEstimator:
         gt_robot = goal_from_world(truth.human_pos_world - pose[:2], np.full(n, pose[2])) if n else np.zeros((0, 2))
         vis = visible_fraction(self.lidar.true_geom, self.lidar.angle_increment, self._ped_geom, gt_robot,
                                float(self.scenario.human_radius[0])) if n else np.zeros(0)
-        self._metrics.add(dt_s=self.config.perception_period_s, det_pos_robot=detections.pos_robot,
+        self._metrics.add(dt_s=self.config.perception_period_s * self.config.perception_metrics_every,
+                          det_pos_robot=detections.pos_robot,
                           gt_pos_robot=gt_robot, visible_fraction=vis, tracks=tracks,
                           gt_pos_world=truth.human_pos_world, gt_vel_world=truth.human_vel_world,
                           robot_pos_world=pose[:2])
