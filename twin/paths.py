@@ -50,10 +50,10 @@ def check_output_dir(path: str | os.PathLike) -> Path:
 def check_output_file(path: str | os.PathLike, *, suffixes: tuple[str, ...] = ()) -> Path:
     """`path` as a Path if a file can be written there (parent created later if missing), else OutputPathError."""
     p = Path(path).expanduser()
-    if suffixes and p.suffix.lower() not in suffixes:
-        raise OutputPathError(f"output file {p} must end in {' or '.join(suffixes)}")
     if p.is_dir():
         raise OutputPathError(f"output file {p} is an existing folder")
+    if suffixes and p.suffix.lower() not in suffixes:
+        raise OutputPathError(f"output file {p} must end in {' or '.join(suffixes)}")
     if p.exists() and not os.access(p, os.W_OK):
         raise OutputPathError(f"output file {p} exists and is not writable")
     base = _nearest_existing(p.absolute().parent)
