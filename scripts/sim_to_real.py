@@ -238,7 +238,9 @@ def explain(args) -> None:
         diag = _Diagnose()
         rec = run_episode(world, policy, cfg, seed=args.seed, episode=r.episode_id, observers=[diag])
         last = diag.steps[-6:]
-        summary.append({"episode": r.episode_id, "outcome": "collision" if rec.collision else "timeout",
+        outcome = ("success" if rec.success else "collision" if rec.collision else "timeout" if rec.timeout
+                   else f"physics failure: {rec.physics_failure}")
+        summary.append({"episode": r.episode_id, "outcome_now": outcome,
                         "deadline_misses": rec.deadline_misses, "actions": len(rec.latencies_s),
                         "velocity_tracking_rmse_m_s": round(rec.velocity_tracking_rmse_m_s, 3),
                         "last_steps": last})

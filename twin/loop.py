@@ -123,6 +123,10 @@ class LoopConfig:
     #: Score perception against ground truth on every n-th scan (4: 10 Hz; 0: not at all). Scoring is
     #: evaluation, not part of the robot's stack, and at 40 Hz it cost as much as the perception itself.
     perception_metrics_every: int = 4
+    #: Scans the perception takes of the standing start scene before the episode clock starts (s of
+    #: 40 Hz scans): a robot's sensor is running before it sets off. Without them the first action
+    #: (t = 0) sees nobody, because a track needs 3 scans to be confirmed.
+    perception_warmup_s: float = 0.1
 
     def __post_init__(self) -> None:
         from twin.world.rover_model import DEFAULT_PHYSICS_DT_S
@@ -139,6 +143,8 @@ class LoopConfig:
             raise ValueError(f"LoopConfig.physics_dt_s must be in (0, 0.05] s, got {self.physics_dt_s!r}")
         if not (math.isfinite(self.heading_hold_gain_per_s) and self.heading_hold_gain_per_s >= 0):
             raise ValueError(f"LoopConfig.heading_hold_gain_per_s must be >= 0, got {self.heading_hold_gain_per_s!r}")
+        if not (math.isfinite(self.perception_warmup_s) and 0.0 <= self.perception_warmup_s <= 10.0):
+            raise ValueError(f"LoopConfig.perception_warmup_s must be in [0, 10] s, got {self.perception_warmup_s!r}")
         if not (isinstance(self.perception_metrics_every, int) and self.perception_metrics_every >= 0):
             raise ValueError(f"LoopConfig.perception_metrics_every must be an int >= 0, got "
                              f"{self.perception_metrics_every!r}")
@@ -349,6 +355,14 @@ class LidarEstimator:
                                    for i in range(len(scenario.human_radius))], dtype=np.int64)
         self.tracks = self.tracker.tracks()
         self._scans = 0
+        # Warm-up: the start scene (everyone standing, velocities zero) scanned before t = 0, fresh noise each.
+        from twin.perception.detection import detect
+
+        period = self.config.perception_period_s
+        warmup = int(round(self.config.perception_warmup_s / period))
+        for i in range(warmup):
+            detections = detect(self.lidar.scan(), self.detector_config)
+            self.tracks = self.tracker.update(detections, first.odometry_pose_world, (i - warmup) * period)
 
     def sense(self, world, step) -> Perceived:
         from twin.perception.detection import detect

@@ -181,11 +181,16 @@ def test_lidar_perception_feeds_the_policy_what_the_tracker_sees():
     first, later = obs.frames[0], obs.frames[-1]
     assert first.scan is not None and len(first.scan.ranges) == 1081
     assert later.detections is not None and later.tracks is not None
-    # Tracks need 3 scans to confirm: the first action sees nobody; later ones see the tracked people.
+    # The warm-up scans of the standing start scene confirm the tracks before the first action (t = 0).
     issued = [f for f in obs.frames if f.action_issued]
-    assert issued[0].navstate.human_mask.sum() == 0
+    assert issued[0].navstate.human_mask.sum() == 3
     assert issued[-1].navstate.human_mask.sum() == int(later.tracks.confirmed.sum()) > 0
     pm = rec.perception_metrics
     assert pm["recall"] > 0.9 and pm["precision"] > 0.9 and pm["counts"]["eligible"] > 0
     summary = summarize_twin([rec], cfg.policy_period_s)
     assert summary["perception_pooled"]["recall"] == pytest.approx(pm["recall"])
+    # Without the warm-up a track needs 3 scans to be confirmed: the first action sees nobody.
+    cold = replace(cfg, perception_warmup_s=0.0)
+    obs = _Frames()
+    run_episode(make_world(cold), OrcaPolicy(), cold, seed=0, episode=1, observers=[obs])
+    assert [f for f in obs.frames if f.action_issued][0].navstate.human_mask.sum() == 0
