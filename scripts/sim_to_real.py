@@ -92,13 +92,13 @@ def report(args) -> None:
             for visible in args.visibility:
                 vis = "visible" if visible else "invisible"
                 tag = f"{name}_h{humans}_{vis}"
-                ks, _ = kinematic_cell(policy, humans, visible, args.episodes, args.seed,
-                                       args.work / f"{tag}_kinematic")
+                episodes = args.episodes_for.get(humans, args.episodes)
+                ks, _ = kinematic_cell(policy, humans, visible, episodes, args.seed, args.work / f"{tag}_kinematic")
                 rows.append(_row(name, policy, humans, vis, "kinematic", "-", "zero", ks, ks))
                 for perception, profile in TWIN_CELLS:
                     if perception not in args.perception or profile not in args.profiles:
                         continue
-                    ts, _ = twin_cell(policy, humans, visible, perception, profile, args.wheels, args.episodes,
+                    ts, _ = twin_cell(policy, humans, visible, perception, profile, args.wheels, episodes,
                                       args.seed, args.work / f"{tag}_twin_{args.wheels}_{perception}_{profile}")
                     rows.append(_row(name, policy, humans, vis, f"twin-{args.wheels}", perception, profile, ts, ks))
                     print(f"{time.perf_counter() - t0:7.0f}s {tag} {perception:12s} {profile:15s} "
@@ -173,8 +173,10 @@ def _plot(rows: list[dict], out: Path) -> None:
         ax.grid(axis="y", alpha=0.3)
     axes[0][0].set_ylabel("success (95% interval)")
     axes[0][-1].legend(fontsize=7, loc="lower left")
-    n = rows[0]["episodes"]
-    fig.suptitle(f"Sim-to-real: same scenes, kinematic world vs MuJoCo twin ({n} episodes per bar)", fontsize=11)
+    counts = sorted({(r["humans"], r["episodes"]) for r in rows})
+    per = ", ".join(f"{e} at {h} humans" for h, e in counts)
+    fig.suptitle(f"Sim-to-real on the same scenes: kinematic world vs MuJoCo twin (rollers); episodes per bar: {per}",
+                 fontsize=10)
     fig.tight_layout()
     fig.savefig(out.with_suffix(".png"), dpi=120)
 
@@ -263,6 +265,8 @@ def main() -> None:
     parser.add_argument("--perception", nargs="+", default=["ground-truth", "lidar"])
     parser.add_argument("--profiles", nargs="+", default=["jetson-agx-orin", "live"])
     parser.add_argument("--out", type=Path, default=Path("results/validate/sim_to_real"))
+    parser.add_argument("--episodes-for", nargs="*", default=[], metavar="HUMANS=EPISODES",
+                        help="Episodes for a crowd size instead of --episodes, e.g. 10=20 20=20.")
     ex = sub.choices["explain"]
     ex.add_argument("--policy", default="teacher_qsm")
     ex.add_argument("--humans", type=int, default=5)
@@ -276,6 +280,7 @@ def main() -> None:
         explain(args)
         return
     args.visibility = [v == "visible" for v in args.visibility]
+    args.episodes_for = {int(h): int(e) for h, e in (item.split("=") for item in args.episodes_for)}
     report(args)
 
 
