@@ -93,3 +93,15 @@ def test_visible_fraction_from_beam_hits():
     true_geom[centre:centre + span + 1] = 8
     frac = visible_fraction(true_geom, inc, np.array([7, 8]), np.array([[3.0, 0.0], [2.0, 0.5]]), 0.3)
     assert frac[0] == pytest.approx(0.5, abs=0.03)
+
+
+def test_a_ghost_passing_close_does_not_steal_a_kept_correspondence():
+    """CLEAR-MOT keeps last scan's pair while it is within the threshold, even when another track is nearer."""
+    acc = PerceptionMetrics()
+    gt = [[1.0, 0.0]]
+    add(acc, gt, gt, [1.0], tracks_of([0], [[1.3, 0.0]]))
+    add(acc, gt, gt, [1.0], tracks_of([0, 5], [[1.3, 0.0], [1.05, 0.0]]))  # track 5 is nearer, 0 still valid
+    s = acc.summary()
+    assert s["counts"]["id_switches"] == 0 and s["counts"]["fp"] == 1
+    add(acc, gt, gt, [1.0], tracks_of([5], [[1.05, 0.0]]))  # track 0 gone: now 5 takes over, one switch
+    assert acc.summary()["counts"]["id_switches"] == 1

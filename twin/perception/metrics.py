@@ -16,7 +16,9 @@ Definitions (per scan; sums over scans, then ratios):
   ``min_visible_fraction`` (half) of their width unoccluded. *recall_all*: matched / all pedestrians.
   *Precision*: matched / detections within ``near_m``.
 * Confirmed tracks match pedestrians one to one within ``track_match_dist_m`` (0.5 m, the usual
-  CLEAR-MOT threshold for people tracked on the ground plane). *position_rmse_m* over matched tracks;
+  CLEAR-MOT threshold for people tracked on the ground plane). As in CLEAR-MOT, a pair of the
+  previous scan is kept while it stays within the threshold; the others are matched by the
+  Hungarian method. *position_rmse_m* over matched tracks;
   *velocity_rmse_m_s* over matched tracks older than ``min_track_age_s`` (1 s).
 * *Identity switch*: a pedestrian matched to a track id different from the one it was last
   matched to. Reported per 100 track-seconds (confirmed tracks x scan period).
@@ -93,10 +95,12 @@ class PerceptionMetrics:
          "id_switches", "pos_n", "vel_n"), 0))
     sums: dict = field(default_factory=lambda: {"pos_se": 0.0, "vel_se": 0.0, "track_s": 0.0})
     _last_id: dict = field(default_factory=dict)
+    _prev_pairs: dict = field(default_factory=dict)
 
     def new_episode(self) -> None:
         """Forget identities (track ids restart with a new tracker)."""
         self._last_id = {}
+        self._prev_pairs = {}
 
     def add(self, *, dt_s: float, det_pos_robot: np.ndarray, gt_pos_robot: np.ndarray,
             visible_fraction: np.ndarray, tracks: Tracks, gt_pos_world: np.ndarray, gt_vel_world: np.ndarray,
@@ -115,7 +119,7 @@ class PerceptionMetrics:
 
         conf = np.flatnonzero(tracks.confirmed)
         t_pos, t_vel = tracks.pos_world[conf], tracks.vel_world[conf]
-        ti, gj = _match(t_pos, gt_pos_world, cfg.track_match_dist_m)
+        ti, gj = self._track_pairs(tracks.ids[conf], t_pos, gt_pos_world)
         self.sums["track_s"] += len(conf) * dt_s
         err = t_pos[ti] - gt_pos_world[gj]
         self.sums["pos_se"] += float((err ** 2).sum())
@@ -130,6 +134,7 @@ class PerceptionMetrics:
             if last is not None and last != tid:
                 n["id_switches"] += 1
             self._last_id[g] = tid
+        self._prev_pairs = dict(zip(gj.tolist(), ids.tolist(), strict=True))
         matched_gt = np.zeros(len(gt_pos_world), bool)
         matched_gt[gj] = True
         n["fn"] += int((eligible & ~matched_gt).sum())
@@ -137,6 +142,24 @@ class PerceptionMetrics:
         unmatched[ti] = False
         track_near = np.hypot(*(t_pos - robot_pos_world[:2]).T) <= cfg.near_m if len(conf) else np.zeros(0, bool)
         n["fp"] += int((unmatched & track_near).sum())
+
+    def _track_pairs(self, ids: np.ndarray, t_pos: np.ndarray, gt_pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """CLEAR-MOT correspondence: last scan's pairs are kept while still within the threshold,
+        the rest are matched by the Hungarian method on distance."""
+        thr = self.config.track_match_dist_m
+        keep_t, keep_g = [], []
+        if self._prev_pairs and len(ids):
+            row = {int(tid): i for i, tid in enumerate(ids.tolist())}
+            for g, tid in self._prev_pairs.items():
+                i = row.get(tid)
+                if i is not None and g < len(gt_pos) and np.hypot(*(t_pos[i] - gt_pos[g])) <= thr:
+                    keep_t.append(i)
+                    keep_g.append(g)
+        free_t = np.setdiff1d(np.arange(len(t_pos)), keep_t)
+        free_g = np.setdiff1d(np.arange(len(gt_pos)), keep_g)
+        r, c = _match(t_pos[free_t], gt_pos[free_g], thr)
+        return (np.concatenate([np.asarray(keep_t, np.int64), free_t[r]]),
+                np.concatenate([np.asarray(keep_g, np.int64), free_g[c]]))
 
     def summary(self) -> dict:
         n, s = self.counts, self.sums
