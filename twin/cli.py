@@ -290,15 +290,16 @@ def _check_writable(path: Path, hint: str) -> None:
 
 @app.command("validate")
 def validate_cmd(
-    policy: str = typer.Option("teacher_qsm", help="Registered policy name (see `twin policies`)."),
+    policy: str = typer.Option("student_flow", help="Registered policy name (see `twin policies`); default the "
+                               "shipped flow-matching student (4 network evaluations per action)."),
     scenario: str = typer.Option("circle", help="'circle' or 'square' crossing."),
     humans: int = typer.Option(5, min=0, help="Number of ORCA pedestrians."),
     episodes: int = typer.Option(50, min=1, help="Fixed-seed episodes (episode k is the kinematic world's k)."),
     seed: int = typer.Option(0, help="Seed in [0, 2**63): scenes, visibility, policy noise and latency draws "
                              "are keyed by (seed, episode[, step])."),
     invisible: bool = typer.Option(False, "--invisible/--visible", help="Robot invisible to the pedestrians."),
-    perception: str = typer.Option("ground-truth", help="NavState source: 'lidar' (scan -> detection -> tracking) "
-                                   "or 'ground-truth'."),
+    perception: str = typer.Option("lidar", help="NavState source: 'lidar' (scan -> detection -> tracking on "
+                                   "odometry) or 'ground-truth' (separates perception error from physics error)."),
     wheels: str = typer.Option("rollers", help="'rollers' (10 passive rollers per wheel) or 'fast' (capsules)."),
     device_profile: str = typer.Option("jetson-agx-orin", help="Action latency: 'jetson-agx-orin' (the paper's "
                                        "robot computer), 'zero', 'live' (this machine's measured time) or "
