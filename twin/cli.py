@@ -202,6 +202,7 @@ def tune_gains_cmd(
     rollers: int = typer.Option(10, help="Rollers per wheel (8-20) for the rollers model."),
     design: list[str] = typer.Option([], help="Rover design override KEY=VALUE (e.g. chassis_mass_kg=20), repeatable."),
     humans: int = typer.Option(5, min=0, max=20, help="Pedestrians in the scored crowd episode."),
+    sampler: str = typer.Option("tpe", help="Optuna sampler: 'tpe' or 'gp' (Gaussian process)."),
     timeout: float | None = typer.Option(None, min=1.0, help="Stop the search after this many seconds."),
     plot: Path | None = typer.Option(None, help="Before/after PNG; default: OUT with .png."),
     report: Path | None = typer.Option(None, help="JSON report; default: OUT with .report.json."),
@@ -234,7 +235,7 @@ def tune_gains_cmd(
             if not sep:
                 raise ValueError(f"--design takes KEY=VALUE, got {item!r}")
             overrides[key.strip()] = float(value)
-        config = TuningConfig(wheels=wheels, num_rollers=rollers, seed=seed, episode_humans=humans,
+        config = TuningConfig(wheels=wheels, num_rollers=rollers, seed=seed, episode_humans=humans, sampler=sampler,
                               design=with_design(TuningConfig().design, overrides))
         if start_gains is not None:
             kp, ki, kff = (float(v) for v in start_gains.split(","))

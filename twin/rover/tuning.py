@@ -10,20 +10,21 @@ real wheel model, encoders and motor limits:
   fraction of the step, over four velocity steps from rest (three small ones in the motors'
   linear range, one large one that saturates the torque).
 * ``settling_time_s``: the longest time after a step until every wheel stays within
-  ``settle_band`` of its target. Wheel speeds are first averaged over ``ripple_filter_s``: the
-  roller model's speed ripples by 1-2 % as contacts pass from roller to roller, which no gain
-  can remove and which would otherwise decide the overshoot and settling time.
-* ``saturation_fraction``: the fraction of control steps (10 ms) of the figure-eight and the
-  episode in which any wheel's motor torque sits at its limit (in step responses saturation is
-  the physics of a step, not a property of the gains, so it is not counted there).
+  ``settle_band`` of its target. Wheel speeds are first averaged over one roller pass at the
+  target speed (at least ``ripple_filter_s``): the roller model's speed ripples by 1-2 % as
+  contacts pass from roller to roller, which no gain can remove and which would otherwise decide
+  the overshoot and settling time. A step that never settles scores the hold time.
+* ``saturation_fraction``: the fraction of (wheel, 10 ms control step) samples of the
+  figure-eight and the episode at which the motor torque sits at its limit (in step responses
+  saturation is the physics of a step, not a property of the gains, so it is not counted there).
 
 Objective: ``sum(criterion / scale)`` with the scales of ``TuningConfig`` (what counts as a
-"unit of badness" per criterion). Constraints (Optuna ``constraints_func``, feasible when every
-value is <= 0): overshoot <= ``max_overshoot``, saturation <= ``max_saturation``, and no physics
-failure. The search starts with the given gains (trial 0), and the selected gains are the best
-feasible trial that is no worse than trial 0 on any criterion, so a tuning run never trades one
-criterion for another against its starting point; when no other trial qualifies, trial 0 is
-returned unchanged.
+"unit of badness" per criterion). Constraints (feasible when every value is <= 0): overshoot <=
+``max_overshoot``, saturation <= ``max_saturation``, no physics failure, and, given reference gains
+(``twin tune-gains`` uses the shipped ones), no criterion worse than the reference's. The search
+(Optuna's TPE sampler with constraints, or the GP sampler) starts with the given gains as trial 0; the
+selected gains are the feasible trial of lowest objective, or, when no trial is feasible, the
+lowest objective with ``feasible=False`` in the result.
 """
 
 from __future__ import annotations
@@ -100,6 +101,9 @@ class TuningConfig:
     kp_range: tuple[float, float] = (0.05, 5.0)  # N m s / rad, searched on a log scale
     ki_range: tuple[float, float] = (0.5, 300.0)  # N m / rad, log scale
     kff_range: tuple[float, float] = (0.0, 0.2)  # N m s / rad, linear
+    #: Optuna sampler: 'tpe' (cheap proposals) or 'gp' (Gaussian process with constrained expected
+    #: improvement: fewer trials, but several CPU seconds per proposal after ~50 trials).
+    sampler: str = "tpe"
 
     def __post_init__(self) -> None:
         _positive(self, "step_hold_s", "settle_band", "ripple_filter_s", "figure_eight_s", "figure_eight_speed_mps",
@@ -108,6 +112,8 @@ class TuningConfig:
                   "max_overshoot", "max_saturation")
         if not (isinstance(self.episode_humans, int) and 0 <= self.episode_humans <= 20):
             raise ValueError(f"TuningConfig.episode_humans must be an int in 0..20, got {self.episode_humans!r}")
+        if self.sampler not in ("gp", "tpe"):
+            raise ValueError(f"TuningConfig.sampler must be 'gp' or 'tpe', got {self.sampler!r}")
         _range(self, "kp_range", 1e-9)
         _range(self, "ki_range", 1e-9)
         _range(self, "kff_range", 0.0)
@@ -190,8 +196,8 @@ class GainRig:
         tracking = 0.5 * (eight["tracking_error"] + episode["tracking_error"])
         overshoot = max(s["overshoot"] for s in steps)
         settling = max(s["settling_time_s"] for s in steps)
-        sat_steps = eight["saturated_steps"] + episode["saturated_steps"]
-        saturation = sat_steps / (eight["steps"] + episode["steps"])
+        sat_steps = eight["saturated_wheel_steps"] + episode["saturated_wheel_steps"]
+        saturation = sat_steps / (eight["wheel_steps"] + episode["wheel_steps"])
         details = {"steps": steps, "figure_eight": eight, "episode": episode}
         score = GainScore(
             tracking_error=tracking, overshoot=overshoot, settling_time_s=settling, saturation_fraction=saturation,
@@ -221,7 +227,11 @@ class GainRig:
             torques[k] = out.truth.wheel_torques_nm
         # Wheel speed as a fraction of its target; a causal moving average removes the roller ripple.
         rel = speeds / target
-        width = max(1, round(c.ripple_filter_s / dt))
+        # One roller pass at the target speed (2 pi / (rollers * |w|)) averages the ripple's fundamental out.
+        period = c.ripple_filter_s
+        if c.wheels == "rollers":
+            period = max(period, 2.0 * math.pi / (c.num_rollers * float(np.mean(np.abs(target)))))
+        width = max(1, round(period / dt))
         kernel = np.ones(width) / width
         smooth = np.stack([np.convolve(rel[:, i], kernel)[:n] for i in range(4)], axis=1)
         smooth[: width - 1] = np.cumsum(rel, axis=0)[: width - 1] / np.arange(1, width)[:, None]
@@ -253,15 +263,15 @@ class GainRig:
             got = out.truth.robot_vel_robot * scale
             err2 += float(np.sum((got - want) ** 2))
             ref2 += float(np.sum(want ** 2))
-            sat = bool(np.any(np.abs(out.truth.wheel_torques_nm) >= limit))
-            saturated += sat
+            saturated += int(np.count_nonzero(np.abs(out.truth.wheel_torques_nm) >= limit))
             if traces is not None:
                 rows.append([out.truth.time_s, *want, *got, float(np.abs(out.truth.wheel_torques_nm).max())])
             k += 1
         if traces is not None:
             a = np.array(rows)
             traces[key] = {"time_s": a[:, 0], "command": a[:, 1:4], "achieved": a[:, 4:7], "torque_nm": a[:, 7]}
-        return {"tracking_error": math.sqrt(err2 / max(ref2, 1e-12)), "saturated_steps": saturated, "steps": k}
+        return {"tracking_error": math.sqrt(err2 / max(ref2, 1e-12)), "saturated_wheel_steps": saturated,
+                "wheel_steps": 4 * k}
 
     def _figure_eight(self, traces: dict | None) -> dict:
         c = self.config
@@ -356,8 +366,18 @@ def constraint_values(config: TuningConfig, score: GainScore, reference: GainSco
     return out
 
 
+def grouped_constraints(constraints: dict[str, float]) -> dict[str, float]:
+    """The sampler's view: the caps as one value and the reference as one (the worst of each group), so a
+    GP sampler fits two constraint models instead of seven; feasibility is the same."""
+    out = {"caps": max(v for k, v in constraints.items() if not k.endswith("_vs_reference"))}
+    ref = [v for k, v in constraints.items() if k.endswith("_vs_reference")]
+    if ref:
+        out["reference"] = max(ref)
+    return out
+
+
 def _constraints(trial) -> tuple[float, ...]:
-    return tuple(trial.user_attrs.get("constraints", {"missing": 1.0}).values())
+    return tuple(trial.user_attrs.get("sampler_constraints", {"missing": 1.0}).values())
 
 
 def tune(
@@ -382,7 +402,9 @@ def tune(
     stored trials, so a resumed run does not replay the proposals of the first.
     """
     import optuna  # optional dependency: the `tune` extra
+    import torch
 
+    torch.set_num_threads(1)  # the GP sampler's torch work: one core
     check_start_in_space(config, start)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     t0 = time.perf_counter()
@@ -402,8 +424,16 @@ def tune(
     finished = [t for t in study.trials if t.state.is_finished()]
     # Optuna >= 5 takes constraints from the trial itself; older versions from constraints_func.
     new_api = hasattr(optuna.trial.Trial, "set_constraint")
-    study.sampler = optuna.samplers.TPESampler(seed=config.seed + len(finished), multivariate=True,
-                                               n_startup_trials=15, constraints_func=None if new_api else _constraints)
+    seed = config.seed + len(finished)
+    import warnings
+
+    warnings.filterwarnings("ignore", message=".*constraints_func.*", category=FutureWarning)
+    if config.sampler == "gp":
+        study.sampler = optuna.samplers.GPSampler(seed=seed, n_startup_trials=10, deterministic_objective=True,
+                                                  constraints_func=_constraints)
+    else:
+        study.sampler = optuna.samplers.TPESampler(seed=seed, multivariate=True, n_startup_trials=15,
+                                                   constraints_func=None if new_api else _constraints)
     if not study.trials:
         study.enqueue_trial(_params_of(start))
     rig = GainRig(config)
@@ -420,8 +450,10 @@ def tune(
         trial.set_user_attr("criteria", score.criteria())
         trial.set_user_attr("physics_failure", score.physics_failure)
         trial.set_user_attr("constraints", constraints)
-        if new_api:
-            for key, value in constraints.items():
+        grouped = grouped_constraints(constraints)
+        trial.set_user_attr("sampler_constraints", grouped)
+        if new_api and config.sampler == "tpe":
+            for key, value in grouped.items():
                 trial.set_constraint(key, value)
         return 1e6 if score.physics_failure is not None else score.objective
 
