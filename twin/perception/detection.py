@@ -29,8 +29,8 @@ API::
    tracker trusts them less.
 
 The whole pass over the beams is one numba-compiled kernel (``cache=True``; the first call in a
-fresh environment compiles it for a few seconds), about 20 us per scan instead of the ~300 us of
-the numpy version it replaced (same results).
+fresh environment compiles it for a few seconds), about 50 us per scan instead of the ~300 us of
+the numpy version it replaced (same results; both measured on the shared, loaded 2-core machine).
 """
 
 from __future__ import annotations
