@@ -40,13 +40,30 @@ SCENES = (("circle", 5), ("circle", 10), ("circle", 15), ("circle", 20),
           ("square", 5), ("square", 10), ("square", 20), ("square", 30))
 QUICK_SCENES = (("circle", 5), ("circle", 20), ("square", 30))
 EPISODE_FIELDS = ("episode_id", "success", "collision", "timeout", "discounted_return", "time_to_goal_s")
-STYLE = {"teacher_qsm": ("k", "-"), "teacher_ode3": ("tab:gray", "--"), "student_flow": ("tab:red", "-"),
+STYLE: dict = {"teacher_qsm": ("k", "-"), "teacher_ode3": ("tab:gray", "--"), "student_flow": ("tab:red", "-"),
          "rectified_flow": ("tab:blue", "-"), "consistency": ("tab:green", "-"), "bc_gaussian": ("tab:purple", ":")}
+
+
+#: Ablations of the student flow (``scripts/distill.py --ablations``): stage folder of the shipped teacher's run.
+ABLATIONS = {"flow_unpaired": "flow_unpaired", "flow_paired_ode": "flow_paired_ode", "prior_diag": "prior_diag"}
+STYLE_ABLATION = {"flow_unpaired": ("tab:olive", "-."), "flow_paired_ode": ("tab:cyan", "-."),
+                  "prior_diag": ("tab:pink", ":")}
+
+
+def teacher_run_dir() -> Path:
+    from policies.checkpoint import read_metadata
+
+    sha = read_metadata(ROOT / "policies" / "checkpoints" / "teacher_qsm")["weights_sha256"]
+    return ROOT / "runs" / "distill" / sha[:12]
 
 
 def load(label: str):
     from policies.base import make_policy
 
+    if label in ABLATIONS:
+        kind = "bc_gaussian" if label == "prior_diag" else "student_flow"
+        return make_policy(kind, checkpoint=teacher_run_dir() / ABLATIONS[label] / "final",
+                           teacher=ROOT / "policies" / "checkpoints" / "teacher_qsm")
     name, options = next((n, o) for lab, n, o in POLICIES if lab == label)
     return make_policy(name, **options)
 
@@ -103,7 +120,9 @@ def paired(a: list[dict], b: list[dict], key: str) -> dict:
 
 
 def figures(episodes: int, seed: int, scenes, labels, out: Path) -> list[dict]:
-    cache = out / "episodes"
+    # One cache for every output folder: episode k of seed s is the same rollout whatever the episode count
+    # (twin.eval.runner), so a --quick run reuses the first episodes of a full one.
+    cache = OUT / "episodes"
     rows, diffs = [], []
     for vis in ("visible", "invisible"):
         for kind, n in scenes:
@@ -123,6 +142,7 @@ def figures(episodes: int, seed: int, scenes, labels, out: Path) -> list[dict]:
     write_csv(out / "fig45.csv", rows)
     write_csv(out / "paired_diff.csv", diffs)
     write_markdown(out / "paired_diff.md", diffs, episodes)
+    write_table(out / "fig45.md", rows, labels, episodes)
     for vis, fig in (("visible", "fig4"), ("invisible", "fig5")):
         plot(rows, vis, scenes, labels, out / f"{fig}.png", episodes)
     return rows
@@ -145,6 +165,19 @@ def write_markdown(path: Path, diffs: list[dict], episodes: int) -> None:
                      f"{d['d_success']:+.3f} [{d['d_success_lo']:+.3f}, {d['d_success_hi']:+.3f}] | "
                      f"{d['d_return']:+.3f} [{d['d_return_lo']:+.3f}, {d['d_return_hi']:+.3f}] | "
                      f"{'met' if d['within_goal'] else 'missed'} |")
+    path.write_text("\n".join(lines) + "\n")
+
+
+def write_table(path: Path, rows: list[dict], labels, episodes: int) -> None:
+    """Success / average return of every policy in every cell, as a markdown table."""
+    lines = [f"Success / average return, {episodes} episodes a cell (seed 0, the same scenes for every policy).", "",
+             "| scene | robot | " + " | ".join(labels) + " |", "|---|---|" + "---|" * len(labels)]
+    cells = sorted({(r["visibility"], r["kind"], r["num_humans"]) for r in rows},
+                   key=lambda c: (c[0] != "visible", c[1], c[2]))
+    for vis, kind, n in cells:
+        by = {r["policy"]: r for r in rows if (r["visibility"], r["kind"], r["num_humans"]) == (vis, kind, n)}
+        lines.append(f"| {kind} {n} | {vis} | " + " | ".join(
+            f"{by[lab]['success']:.3f} / {by[lab]['return']:+.3f}" if lab in by else "-" for lab in labels) + " |")
     path.write_text("\n".join(lines) + "\n")
 
 
@@ -285,7 +318,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quick", action="store_true", help="50 episodes a point on 3 scenes (a separate output folder)")
     p.add_argument("--policies", nargs="+", default=[lab for lab, _, _ in POLICIES],
-                   choices=[lab for lab, _, _ in POLICIES])
+                   choices=[lab for lab, _, _ in POLICIES] + list(ABLATIONS),
+                   help="policies (and ablations: %(choices)s) to evaluate; the teacher_qsm reference first")
     p.add_argument("--out", type=Path, default=None)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--run-dir", type=Path, default=None, help="distillation run for 'curves' (default: the "
@@ -298,6 +332,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(args.threads)
+    STYLE.update(STYLE_ABLATION)
     episodes = 50 if args.quick else args.episodes
     out = args.out or (OUT / "quick" if args.quick else OUT)
     scenes = QUICK_SCENES if args.quick else SCENES
