@@ -159,3 +159,16 @@ def test_bad_settings():
         TrackerConfig(meas_std_m=0.0)
     with pytest.raises(ValueError, match="confirm_hits"):
         TrackerConfig(confirm_hits=0)
+
+
+def test_a_person_hidden_longer_than_the_coast_gets_its_id_back_nearby():
+    start, vel = np.array([[3.0, 0.0]]), np.array([[0.0, 0.2]])
+    hide = lambda t: np.array([1.0 <= t < 3.6])  # noqa: E731 (longer than max_coast_s = 2 s)
+    ids = {}
+    for window in (0.0, 3.0):
+        _, log = run(lambda t: start + vel * t, 5.0, hide=hide, config=TrackerConfig(relink_window_s=window))
+        before = assigned_ids(log[round(0.9 / DT)][0], log[round(0.9 / DT)][1])[0]
+        after = assigned_ids(log[-1][0], log[-1][1])[0]
+        ids[window] = (before, after)
+    assert ids[0.0][0] != ids[0.0][1]  # without re-identification: a new track
+    assert ids[3.0][0] == ids[3.0][1]
