@@ -109,11 +109,13 @@ def main(argv: list[str] | None = None) -> int:
         block = out["numpy_runtime"] if name.endswith("[numpy]") else out["policies"]
         block[base] = {
             "mean_ms": float(np.median([r.mean() for r in reps])),
+            "p50_ms": float(np.median([np.median(r) for r in reps])),
+            "share_over_1ms": float(np.median([np.mean(r > 1.0) for r in reps])),
             "p99_ms": float(np.median([np.percentile(r, 99) for r in reps])),
             "max_ms": float(np.median([r.max() for r in reps])),
             "nfe": int(policies[name].nfe), "registry": reg,
             "options": {**opts, **({"runtime": "numpy"} if name.endswith("[numpy]") else {})},
-            "repeats": [{"mean_ms": float(r.mean()), "p99_ms": float(np.percentile(r, 99)), "max_ms": float(r.max())}
+            "repeats": [{"mean_ms": float(r.mean()), "p50_ms": float(np.median(r)), "p99_ms": float(np.percentile(r, 99)), "max_ms": float(r.max())}
                         for r in reps]}
     if "teacher_qsm" in out["policies"]:
         ref = out["policies"]["teacher_qsm"]["mean_ms"]

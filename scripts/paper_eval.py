@@ -224,8 +224,12 @@ def trajectories(scenes, labels, rollouts: int, seed: int, out: Path) -> list[Pa
 
     paths = []
     for kind, n, vis, episode in scenes:
-        fig, axes = plt.subplots(1, len(labels), figsize=(3.3 * len(labels), 3.6), squeeze=False)
-        for ax, lab in zip(axes[0], labels):
+        cols = min(len(labels), 3)
+        rows_n = -(-len(labels) // cols)
+        fig, axes = plt.subplots(rows_n, cols, figsize=(4.2 * cols, 4.2 * rows_n), squeeze=False)
+        for ax in axes.flat[len(labels):]:
+            ax.axis("off")
+        for ax, lab in zip(axes.flat, labels):
             policy = load(lab)
             world = KinematicWorld(WorldConfig(scenario=ScenarioConfig(kind=kind, num_humans=n), visibility=vis,
                                                num_envs=rollouts, autoreset=False))
@@ -255,7 +259,7 @@ def trajectories(scenes, labels, rollouts: int, seed: int, out: Path) -> list[Pa
             ax.grid(alpha=0.3)
             ax.set_title(f"{lab} (NFE {policy.nfe}): {wins}/{rollouts} reach", fontsize=8)
         fig.suptitle(f"Figure 3: {rollouts} sampled rollouts, {kind} {n} humans, robot {vis}, seed {seed} "
-                     f"episode {episode} (robot paths coloured, humans of the first rollout orange)", fontsize=9)
+                     f"episode {episode}\n(robot paths coloured, humans of the first rollout orange)", fontsize=10)
         fig.tight_layout()
         path = out / f"fig3_{kind}{n}_{vis}_ep{episode}.png"
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -342,8 +346,10 @@ def main(argv: list[str] | None = None) -> int:
     if "figures" in args.what:
         figures(episodes, args.seed, scenes, args.policies, out)
     if "trajectories" in args.what:
-        traj = (("circle", 10, "visible", 3), ("square", 20, "invisible", 1)) if not args.quick else \
-            (("circle", 10, "visible", 3),)
+        # Fixed scenes: the first episode of each cell in which, in the figure 4 evaluation, the 100-step
+        # teacher and student_flow reached the goal and the 3-step ODE teacher did not.
+        traj = (("circle", 15, "visible", 0), ("square", 20, "visible", 5)) if not args.quick else \
+            (("circle", 15, "visible", 0),)
         trajectories(traj, args.policies, 10, args.seed, out)
     if "curves" in args.what:
         from policies.checkpoint import read_metadata
