@@ -2,10 +2,16 @@
 
     python scripts/bench_sweep.py --out results/sweep/bench_sweep.json
 
-Two grids: kinematic cells (``twin eval`` runs: orca and straight x 5/10 humans x 2 seeds, 100
-episodes each) and twin cells (``twin validate`` runs on the capsule wheels: orca x 2/5 humans x
-2 seeds, 2 episodes each). Each grid runs into a fresh folder with 1 and then 2 workers, repeated
-(interleaved); the speed-up is the ratio of median wall-clock times, worker start-up included.
+Two grids, each about a minute of work for one worker so that the workers' start-up (spawned
+processes import torch, numba and MuJoCo: seconds each) does not decide the ratio: kinematic
+cells (``twin eval`` runs: orca and straight x 5/10/20 humans x 4 seeds, 2000 episodes each) and
+twin cells (``twin validate`` runs on the capsule wheels: orca x 2/5 humans x 4 seeds, 16 episodes
+each). Each grid runs into a fresh folder with 1 and then 2 workers, repeated
+(interleaved); the speed-up is the ratio of median wall-clock times, worker start-up included
+(``speedup_2_workers``). Spawned workers first import torch, numba and MuJoCo and compile their
+kernels, which a long sweep pays once: ``speedup_2_workers_steady`` compares the spans from the
+first cell's start to the last cell's end instead, and ``cpu_share_per_worker`` (cells' CPU
+seconds over span x workers) says how much of a core each worker actually got.
 The CSVs of both worker counts are compared (they must be identical). Keep the machine otherwise
 idle: with other jobs on the second core a second worker cannot give 2x.
 """
@@ -34,9 +40,10 @@ def main() -> None:
 
     check_output_file(args.out, suffixes=(".json",))
     grids = {
-        "kinematic": SweepGrid(policies=("orca", "straight"), humans=(5, 10), seeds=(0, 1), episodes=100),
-        "twin": SweepGrid(worlds=("twin",), policies=("orca",), humans=(2, 5), seeds=(0, 1), wheels=("fast",),
-                          episodes=2, device_profile="zero"),
+        "kinematic": SweepGrid(policies=("orca", "straight"), humans=(5, 10, 20), seeds=(0, 1, 2, 3),
+                               episodes=2000),
+        "twin": SweepGrid(worlds=("twin",), policies=("orca",), humans=(2, 5), seeds=(0, 1, 2, 3), wheels=("fast",),
+                          episodes=16, device_profile="zero"),
     }
     load_before = machine_info()["load_average_1min"]
     results = []
@@ -44,6 +51,8 @@ def main() -> None:
     for name in args.grids.split(","):
         grid = grids[name]
         times = {1: [], 2: []}
+        spans = {1: [], 2: []}
+        share = {1: [], 2: []}
         csvs = {}
         for r in range(args.repeats):
             for workers in (1, 2):
@@ -51,14 +60,23 @@ def main() -> None:
                 t0 = time.perf_counter()
                 res = run_sweep(grid, out, workers=workers, progress=False, plots=False)
                 times[workers].append(time.perf_counter() - t0)
+                cells = res.timing.values()
+                span = max(c["finished_at"] for c in cells) - min(c["started_at"] for c in cells)
+                spans[workers].append(span)
+                share[workers].append(sum(c["cpu_s"] for c in cells) / (span * workers))
                 csvs[workers] = res.csv_path.read_text()
                 print(json.dumps({"grid": name, "workers": workers, "repeat": r, "wall_s": round(times[workers][-1], 2),
+                                  "span_s": round(span, 2), "cpu_share": round(share[workers][-1], 2),
                                   "load_1min": machine_info()["load_average_1min"]}), flush=True)
                 shutil.rmtree(out)
         m1, m2 = statistics.median(times[1]), statistics.median(times[2])
         results.append({"grid": name, "cells": len(grid.cells()), "episodes_per_cell": grid.episodes,
                         "wall_s_1_worker": m1, "wall_s_2_workers": m2, "speedup_2_workers": m1 / m2,
-                        "runs_1": times[1], "runs_2": times[2], "csv_identical": csvs[1] == csvs[2]})
+                        "speedup_2_workers_steady": statistics.median(spans[1]) / statistics.median(spans[2]),
+                        "cpu_share_per_worker_1": statistics.median(share[1]),
+                        "cpu_share_per_worker_2": statistics.median(share[2]),
+                        "runs_1": times[1], "runs_2": times[2], "spans_1": spans[1], "spans_2": spans[2],
+                        "csv_identical": csvs[1] == csvs[2]})
     shutil.rmtree(tmp, ignore_errors=True)
     payload = {"results": results, "goal_speedup": 1.8, "load_average_1min_before": load_before,
                "machine": machine_info()}

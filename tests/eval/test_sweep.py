@@ -36,15 +36,16 @@ def test_grid_from_toml(tmp_path):
     assert grid.humans == (1, 3) and grid.worlds == ("kinematic",) and len(grid.cells()) == 2
 
 
-ARGS = ["--policies", "orca,straight", "--humans", "3,6", "--seeds", "0,1", "--episodes", "40"]
+ARGS = ["--policies", "orca,straight", "--humans", "3,6", "--seeds", "0,1", "--episodes", "300"]
 
 
 def test_killed_sweep_resumes_to_the_uninterrupted_csv(tmp_path):
-    grid = SweepGrid(policies=("orca", "straight"), humans=(3, 6), seeds=(0, 1), episodes=40)
-    whole = run_sweep(grid, tmp_path / "whole", workers=2, progress=False, plots=False)
+    grid = SweepGrid(policies=("orca", "straight"), humans=(3, 6), seeds=(0, 1), episodes=300)
+    whole = run_sweep(grid, tmp_path / "whole", workers=1, progress=False, plots=False)
     assert whole.cells_run == 8
     out = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "twin.cli", "sweep", "--out", str(out), *ARGS, "--no-progress"]
+    # Two spawned workers, killed (the whole process group) once two cells are on disk.
+    cmd = [sys.executable, "-m", "twin.cli", "sweep", "--out", str(out), *ARGS, "--workers", "2", "--no-progress"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     deadline = time.time() + 240
     try:

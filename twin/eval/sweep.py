@@ -197,7 +197,7 @@ def run_cell(cell: Cell, batch_size: int = 256) -> dict:
     torch.set_num_threads(1)  # one core per worker: results must not depend on thread scheduling
     from twin.crowd.scenarios import ScenarioConfig
 
-    t0 = time.perf_counter()
+    t0, c0, started = time.perf_counter(), time.process_time(), time.time()
     policy = _policy(cell.policy)
     scenario = ScenarioConfig(kind=cell.scenario, num_humans=cell.humans)
     if cell.world == "kinematic":
@@ -218,7 +218,9 @@ def run_cell(cell: Cell, batch_size: int = 256) -> dict:
         metrics = _flatten(result.summary, METRICS + TWIN_METRICS)
         metrics["physics_failures"] = result.summary.get("physics_failures", 0)
     metrics["episodes"] = cell.episodes
-    return {"cell": asdict(cell), "metrics": metrics, "wall_s": time.perf_counter() - t0}
+    # Timing stays out of the CSV: it depends on the machine, the load and the worker count.
+    return {"cell": asdict(cell), "metrics": metrics, "wall_s": time.perf_counter() - t0,
+            "cpu_s": time.process_time() - c0, "started_at": started, "finished_at": time.time(), "pid": os.getpid()}
 
 
 def _twin_columns() -> list[str]:
@@ -297,6 +299,9 @@ class SweepResult:
     cells_skipped: int
     wall_s: float
     csv_path: Path
+    #: Per cell key: wall_s, cpu_s, started_at, finished_at (epoch s), pid (of this run's cells and earlier ones).
+    timing: dict
+    started_at: float
 
 
 def prepare_folder(out: Path, grid: SweepGrid, overwrite: bool = False) -> Path:
@@ -334,7 +339,7 @@ def run_sweep(grid: SweepGrid, out: Path, *, workers: int = 1, ray_address: str 
     write_json(out / "sweep.json", {"digest": grid.digest(), "grid": grid.to_dict(), "cells": len(grid.cells())})
     cells = grid.cells()
     todo = [c for c in cells if not (cells_dir / f"{c.key}.json").exists()]
-    t0 = time.perf_counter()
+    t0, started_at = time.perf_counter(), time.time()
     from tqdm import tqdm
 
     bar = tqdm(total=len(cells), initial=len(cells) - len(todo), desc="sweep", unit="cell", disable=not progress)
@@ -356,14 +361,15 @@ def run_sweep(grid: SweepGrid, out: Path, *, workers: int = 1, ray_address: str 
     for c in cells:
         result = json.loads((cells_dir / f"{c.key}.json").read_text())
         rows.append({**{f: result["cell"][f] for f in FACTORS}, **result["metrics"]})
-        timing[c.key] = result["wall_s"]
+        timing[c.key] = {k: result.get(k) for k in ("wall_s", "cpu_s", "started_at", "finished_at", "pid")}
     csv_path = write_csv(out / "sweep.csv", rows, fieldnames=csv_columns())
     write_json(out / "timing.json", {"workers": workers, "ray_address": ray_address, "wall_s_this_run": wall,
-                                     "cells_run": len(todo), "cell_wall_s": timing, **provenance()})
+                                     "started_at": started_at, "cells_run": len(todo), "cells": timing,
+                                     **provenance()})
     if plots:
         plot_sweep(rows, out / "plots")
     return SweepResult(rows=rows, cells_run=len(todo), cells_skipped=len(cells) - len(todo), wall_s=wall,
-                       csv_path=csv_path)
+                       csv_path=csv_path, timing=timing, started_at=started_at)
 
 
 def plot_sweep(rows: list[dict], folder: Path) -> list[Path]:
