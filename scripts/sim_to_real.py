@@ -80,11 +80,32 @@ def twin_cell(policy, humans: int, visible: bool, perception: str, profile: str,
     return result.summary, result.records
 
 
+class _Named:
+    def __init__(self, name: str, nfe: int) -> None:
+        self.name, self.nfe = name, nfe
+
+
+def _stored(folder: Path, episodes: int):
+    """The summary of a finished cell with `episodes` episodes, or None (--collect runs nothing)."""
+    path = folder / "summary.json"
+    if not path.exists():
+        return None
+    summary = json.loads(path.read_text())
+    return summary if summary.get("episodes") == episodes else None
+
+
 def report(args) -> None:
     import torch
 
     torch.set_num_threads(1)
-    policies = load_policies(args.policies)
+    if args.collect:
+        policies = {}
+        for name in args.policies:
+            cells = sorted(args.work.glob(f"{name}_h*_kinematic/config.json"))
+            if cells:
+                policies[name] = _Named(name, json.loads(cells[0].read_text()).get("nfe", 0))
+    else:
+        policies = load_policies(args.policies)
     rows = []
     t0 = time.perf_counter()
     for name, policy in policies.items():
@@ -93,13 +114,25 @@ def report(args) -> None:
                 vis = "visible" if visible else "invisible"
                 tag = f"{name}_h{humans}_{vis}"
                 episodes = args.episodes_for.get(humans, args.episodes)
-                ks, _ = kinematic_cell(policy, humans, visible, episodes, args.seed, args.work / f"{tag}_kinematic")
+                if args.collect:
+                    ks = _stored(args.work / f"{tag}_kinematic", episodes)
+                    if ks is None:
+                        continue
+                else:
+                    ks, _ = kinematic_cell(policy, humans, visible, episodes, args.seed,
+                                           args.work / f"{tag}_kinematic")
                 rows.append(_row(name, policy, humans, vis, "kinematic", "-", "zero", ks, ks))
                 for perception, profile in TWIN_CELLS:
                     if perception not in args.perception or profile not in args.profiles:
                         continue
-                    ts, _ = twin_cell(policy, humans, visible, perception, profile, args.wheels, episodes,
-                                      args.seed, args.work / f"{tag}_twin_{args.wheels}_{perception}_{profile}")
+                    folder = args.work / f"{tag}_twin_{args.wheels}_{perception}_{profile}"
+                    if args.collect:
+                        ts = _stored(folder, episodes)
+                        if ts is None:
+                            continue
+                    else:
+                        ts, _ = twin_cell(policy, humans, visible, perception, profile, args.wheels, episodes,
+                                          args.seed, folder)
                     rows.append(_row(name, policy, humans, vis, f"twin-{args.wheels}", perception, profile, ts, ks))
                     print(f"{time.perf_counter() - t0:7.0f}s {tag} {perception:12s} {profile:15s} "
                           f"success {ts['success_rate']['mean']:.3f} (kinematic {ks['success_rate']['mean']:.3f})",
@@ -265,6 +298,8 @@ def main() -> None:
     parser.add_argument("--perception", nargs="+", default=["ground-truth", "lidar"])
     parser.add_argument("--profiles", nargs="+", default=["jetson-agx-orin", "live"])
     parser.add_argument("--out", type=Path, default=Path("results/validate/sim_to_real"))
+    parser.add_argument("--collect", action="store_true",
+                        help="Run nothing: tabulate and plot the finished cells found under --work.")
     parser.add_argument("--episodes-for", nargs="*", default=[], metavar="HUMANS=EPISODES",
                         help="Episodes for a crowd size instead of --episodes, e.g. 10=20 20=20.")
     ex = sub.choices["explain"]
