@@ -186,7 +186,7 @@ def run(args, teacher_meta: dict) -> int:
             task = prog.add_task(stage, total=iters)
             rows = fit(model, module, loss_fn, train, val, cfg, run_dir=run_dir / stage,
                        on_eval=evaluator(model, model.config.kind), after_step=after_step,
-                       progress=lambda it: prog.update(task, completed=it))
+                       progress=lambda it: prog.update(task, completed=it), command=command)
         return rows, time.perf_counter() - t0
 
     def finish(stage: str, model: Student, rows: list, wall: float, extra: dict) -> None:

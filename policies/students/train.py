@@ -2,16 +2,15 @@
 
 One loop (:func:`fit`) serves every head: a loss on a random mini-batch of rows, Adam with a cosine
 learning-rate decay, a validation loss on the held-out rows every ``log_every`` iterations
-(metrics CSV), an optional callback (e.g. a fixed-seed evaluation) every ``eval_every``, and a
-resumable state file (weights, optimiser, RNG, iteration; safetensors + JSON, no pickles).
+(metrics CSV), an optional callback (e.g. a fixed-seed evaluation) every ``eval_every``, and the
+training engineer's resumable run folder (``policies.training.run``: weights, optimiser, RNG,
+iteration; safetensors + JSON, no pickles).
 """
 
 from __future__ import annotations
 
 import copy
-import csv
 import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,7 +19,6 @@ import numpy as np
 import torch
 from torch import nn
 
-from policies.checkpoint import load_checkpoint, pack, save_checkpoint, unpack
 from policies.students.model import Student
 
 Batch = dict[str, torch.Tensor]
@@ -112,32 +110,36 @@ def _lr(config: FitConfig, it: int) -> float:
 
 def fit(model: Student, module: nn.Module, loss_fn: LossFn, train: Batch, val: Batch, config: FitConfig, *,
         run_dir: Path, on_eval: Callable[[int], dict] | None = None, progress: Callable[[int], None] | None = None,
-        after_step: Callable[[Student], None] | None = None) -> list[dict]:
-    """Train `module` (a part of `model`) on `loss_fn`; resumes from ``run_dir/state`` if present.
+        after_step: Callable[[Student], None] | None = None, command: str = "") -> list[dict]:
+    """Train `module` (a part of `model`) on `loss_fn` in the run folder `run_dir`, resuming its last save.
 
-    Returns the metric rows (also in ``run_dir/metrics.csv``).
+    The folder is a ``policies.training.run.RunFolder`` (pickle-free resume state, metrics log cut
+    back to the save on resume, wall clock across segments, a resume with another student config
+    or fit config refused). Returns the metric rows (also in ``run_dir/metrics.csv``).
     """
-    run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
+    from policies.training.run import RunFolder
+
+    run = RunFolder(run_dir, command=command, fingerprint={"student": model.config.to_dict(),
+                                                           "fit": dict(vars(config))}, tensorboard=False)
+    log = run.log("metrics", step_key="iteration")
     params = [p for p in module.parameters() if p.requires_grad]
     opt = torch.optim.Adam(params, lr=config.lr)
     gen = torch.Generator().manual_seed(config.seed)
     np_rng = np.random.default_rng(config.seed)
-    rows: list[dict] = []
+    target = getattr(loss_fn, "target", None)
     it = 0
-    state_path = run_dir / "state"
-    if (run_dir / "state.json").is_file():
-        tensors, meta = load_checkpoint(state_path)
-        model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
-        opt.load_state_dict(unpack(meta["optimizer"], tensors))
-        gen.set_state(tensors["rng.torch"])
+    loaded = run.load()
+    if loaded is not None:
+        state, meta = loaded
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        gen.set_state(state["rng_torch"])
+        if target is not None:
+            target.load_state_dict(state["target"])
         np_rng.bit_generator.state = meta["rng_numpy"]
-        it, rows = int(meta["iteration"]), list(meta["rows"])
-        extra = getattr(loss_fn, "target", None)
-        if extra is not None:
-            extra.load_state_dict({k[7:]: v for k, v in tensors.items() if k.startswith("target.")})
+        it = int(meta["iteration"])
+    run.start(step=it)
     n = next(iter(train.values())).shape[0]
-    t0 = time.perf_counter() - (rows[-1]["wall_s"] if rows else 0.0)
     module.train()
     while it < config.iterations:
         idx = torch.from_numpy(np_rng.integers(0, n, config.batch_size))
@@ -157,38 +159,29 @@ def fit(model: Student, module: nn.Module, loss_fn: LossFn, train: Batch, val: B
         if it % config.log_every == 0 or last:
             model.refresh()
             with torch.no_grad():
-                vloss = float(np.mean([float(loss_fn(model, {k: v[lo:lo + 4096] for k, v in val.items()}, torch.Generator().manual_seed(1)))
-                                       for lo in range(0, next(iter(val.values())).shape[0], 4096)]))
+                size = next(iter(val.values())).shape[0]
+                vloss = float(np.mean([float(loss_fn(model, {k: v[lo:lo + 4096] for k, v in val.items()},
+                                                     torch.Generator().manual_seed(1)))
+                                       for lo in range(0, size, 4096)]))
             row = {"iteration": it, "train_loss": float(loss.detach()), "val_loss": vloss,
-                   "lr": _lr(config, it), "wall_s": round(time.perf_counter() - t0, 2)}
+                   "lr": _lr(config, it), "wall_s": round(run.minutes() * 60.0, 2)}
             if on_eval is not None and config.eval_every and (it % config.eval_every == 0 or last):
                 model.eval()
                 row.update(on_eval(it))
                 model.train()
-            rows.append(row)
-            _write_csv(run_dir / "metrics.csv", rows)
+            log.append(row)
         if it % config.save_every == 0 and not last:
-            _save_state(state_path, model, opt, gen, np_rng, it, rows, getattr(loss_fn, "target", None))
+            state = {"model": model.state_dict(), "optimizer": opt.state_dict(), "rng_torch": gen.get_state()}
+            if target is not None:
+                state["target"] = target.state_dict()
+            run.save(state, {"iteration": it, "rng_numpy": np_rng.bit_generator.state})
     model.eval()
     model.refresh()
-    return rows
+    return [{k: _number(v) for k, v in r.items()} for r in log.rows()]
 
 
-def _save_state(path: Path, model: Student, opt, gen, np_rng, it: int, rows: list[dict], target) -> None:
-    tree, tensors = pack(opt.state_dict(), "opt")
-    tensors.update({f"model.{k}": v for k, v in model.state_dict().items()})
-    if target is not None:
-        tensors.update({f"target.{k}": v for k, v in target.state_dict().items()})
-    tensors["rng.torch"] = gen.get_state()
-    save_checkpoint(path, tensors, {"optimizer": tree, "rng_numpy": np_rng.bit_generator.state, "iteration": it,
-                                    "rows": rows})
-
-
-def _write_csv(path: Path, rows: list[dict]) -> None:
-    keys: list[str] = []
-    for r in rows:
-        keys += [k for k in r if k not in keys]
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys)
-        w.writeheader()
-        w.writerows(rows)
+def _number(v: str) -> float | str:
+    try:
+        return float(v) if v != "" else ""
+    except ValueError:
+        return v

@@ -151,7 +151,7 @@ def test_consistency_is_identity_at_the_clean_level():
     torch.testing.assert_close(out, x)
     loss = ConsistencyLoss(m, (99, 50, 0))
     path = torch.randn(32, 4, 2)
-    assert float(loss(m, {"embedding": torch.randn(32, 8), "ode_path": path}, torch.Generator().manual_seed(0))) >= 0
+    assert float(loss(m, {"embedding": torch.randn(32, 8), "ode_path": path}, torch.Generator().manual_seed(0)).detach()) >= 0
 
 
 def fake_teacher(tmp_path, value: float = 0.0):
@@ -204,7 +204,7 @@ def test_fit_resumes_where_it_stopped(tmp_path, rng):
     fit(first, first.prior, prior_loss, data, data, FitConfig(iterations=40, batch_size=64, log_every=10,
                                                               save_every=20), run_dir=meta_dir)
     resumed = tiny("bc_gaussian")
-    state = json.loads((meta_dir / "state.json").read_text())
+    state = json.loads((meta_dir / "resume.json").read_text())
     assert state["iteration"] == 20
     rows = fit(resumed, resumed.prior, prior_loss, data, data, cfg, run_dir=meta_dir)
     assert [r["iteration"] for r in rows] == [10, 20, 30, 40]
@@ -239,3 +239,16 @@ def test_numpy_runtime_matches_torch(kind, covariance, rng):
     empty = random_state(3, 4, rng, masked=1.1)  # no humans at all
     noise = rng.standard_normal(torch_policy.noise_shape(3))
     np.testing.assert_allclose(numpy_policy.act(empty, noise=noise), torch_policy.act(empty, noise=noise), atol=1e-5)
+
+
+def test_distill_script_refuses_bad_input_before_work(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[3] / "scripts" / "distill.py"
+    out = subprocess.run([sys.executable, str(script), "--teacher", str(tmp_path / "missing"), "--run-dir",
+                          str(tmp_path / "run")], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2, out.stderr
+    assert "error: --teacher" in out.stderr
+    assert not (tmp_path / "run").exists()
