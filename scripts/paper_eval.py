@@ -50,6 +50,11 @@ STYLE_ABLATION = {"flow_unpaired": ("tab:olive", "-."), "flow_paired_ode": ("tab
                   "prior_diag": ("tab:pink", ":")}
 
 
+#: One-step variants of the shipped students (same weights; ``make_policy(name, steps=1)``).
+ONE_STEP = {"student_flow_1step": "student_flow", "consistency_1step": "consistency"}
+STYLE_ABLATION.update({"student_flow_1step": ("tab:brown", "--"), "consistency_1step": ("tab:olive", "--")})
+
+
 def teacher_run_dir() -> Path:
     from policies.checkpoint import read_metadata
 
@@ -60,6 +65,8 @@ def teacher_run_dir() -> Path:
 def load(label: str):
     from policies.base import make_policy
 
+    if label in ONE_STEP:
+        return make_policy(ONE_STEP[label], steps=1)
     if label in ABLATIONS:
         kind = "bc_gaussian" if label == "prior_diag" else "student_flow"
         return make_policy(kind, checkpoint=teacher_run_dir() / ABLATIONS[label] / "final",
@@ -322,7 +329,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quick", action="store_true", help="50 episodes a point on 3 scenes (a separate output folder)")
     p.add_argument("--policies", nargs="+", default=[lab for lab, _, _ in POLICIES],
-                   choices=[lab for lab, _, _ in POLICIES] + list(ABLATIONS),
+                   choices=[lab for lab, _, _ in POLICIES] + list(ABLATIONS) + list(ONE_STEP),
                    help="policies (and ablations: %(choices)s) to evaluate; the teacher_qsm reference first")
     p.add_argument("--out", type=Path, default=None)
     p.add_argument("--threads", type=int, default=1)

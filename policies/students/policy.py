@@ -147,8 +147,13 @@ def _resolve(recorded: str | None, checkpoint: str | os.PathLike) -> Path:
 
 
 def load_student(kind: str, *, checkpoint: str | os.PathLike | None = None, teacher: str | os.PathLike | None = None,
-                 device: str = "cpu", runtime: str = "torch", **unused: Any) -> StudentPolicy:
-    """Registry factory: the shipped (or given) checkpoint of `kind` as a StudentPolicy."""
+                 device: str = "cpu", runtime: str = "torch", steps: int | None = None,
+                 **unused: Any) -> StudentPolicy:
+    """Registry factory: the shipped (or given) checkpoint of `kind` as a StudentPolicy.
+
+    ``steps`` samples the same weights with another number of Euler steps (flows) or the first
+    `steps` levels of the consistency chain (e.g. ``steps=1``: one-step students).
+    """
     if unused:
         raise TypeError(f"load_student got unknown options {sorted(unused)}")
     if device != "cpu":
@@ -158,7 +163,30 @@ def load_student(kind: str, *, checkpoint: str | os.PathLike | None = None, teac
     model, meta = load_student_model(checkpoint if checkpoint is not None else CHECKPOINTS / kind, teacher=teacher)
     if model.config.kind != kind:
         raise CheckpointError(f"{checkpoint} holds a {model.config.kind!r} student, not {kind!r}")
+    if steps is not None and steps != model.config.steps:
+        model = with_steps(model, steps)
     return StudentPolicy(model, name=kind, metadata=meta, runtime=runtime)
+
+
+def with_steps(model: Student, steps: int) -> Student:
+    """The same weights with `steps` sampler steps (consistency: the first `steps` chain levels)."""
+    from dataclasses import replace
+
+    cfg = model.config
+    if cfg.kind == "bc_gaussian":
+        raise ValueError("bc_gaussian has no sampler steps")
+    if cfg.kind == "consistency":
+        if not 1 <= steps <= len(cfg.chain_levels):
+            raise ValueError(f"steps must be in [1, {len(cfg.chain_levels)}] for this consistency chain, got {steps}")
+        new_cfg = replace(cfg, steps=steps, chain_levels=cfg.chain_levels[:steps])
+    else:
+        if steps < 1:
+            raise ValueError(f"steps must be >= 1, got {steps}")
+        new_cfg = replace(cfg, steps=steps)
+    other = Student(new_cfg)
+    other.load_state_dict(model.state_dict())
+    other.refresh()
+    return other.eval()
 
 
 def load_student_flow(**options: Any) -> StudentPolicy:

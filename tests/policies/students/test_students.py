@@ -252,3 +252,19 @@ def test_distill_script_refuses_bad_input_before_work(tmp_path):
     assert out.returncode == 2, out.stderr
     assert "error: --teacher" in out.stderr
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("kind, steps, nfe", [("student_flow", 1, 2), ("rectified_flow", 1, 1), ("consistency", 1, 1),
+                                              ("consistency", 2, 2)])
+def test_fewer_steps_reuse_the_weights_and_count_their_nfe(kind, steps, nfe, rng):
+    from policies.students.policy import with_steps
+
+    m = tiny(kind)
+    short = with_steps(m, steps)
+    policy = StudentPolicy(short)
+    calls = count_calls(short)
+    policy.act(random_state(4, 3, rng), generator=np.random.default_rng(0))
+    assert calls[0] == policy.nfe == nfe
+    torch.testing.assert_close(short.field.head[1][0].weight, m.field.head[1][0].weight)
+    with pytest.raises(ValueError, match="steps"):
+        with_steps(m, 0)
