@@ -26,6 +26,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from policies.base import make_policy
 from twin.eval.sweep import SweepGrid, run_sweep
 
 
@@ -58,7 +59,7 @@ def main() -> None:
             for workers in (1, 2):
                 out = tmp / f"{name}_{workers}_{r}"
                 t0 = time.perf_counter()
-                res = run_sweep(grid, out, workers=workers, progress=False, plots=False)
+                res = run_sweep(grid, out, policy_factory=make_policy, workers=workers, progress=False, plots=False)
                 times[workers].append(time.perf_counter() - t0)
                 cells = res.timing.values()
                 span = max(c["finished_at"] for c in cells) - min(c["started_at"] for c in cells)

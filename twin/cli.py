@@ -600,7 +600,10 @@ def sweep_cmd(
     cells = grid.cells()
     console.print(f"sweep: {len(cells)} cells of {grid.episodes} episodes, {workers} worker(s)"
                   + (f", Ray at {ray_address}" if ray_address else ""))
-    result = run_sweep(grid, out, workers=workers, ray_address=ray_address, overwrite=overwrite, progress=progress)
+    from policies.base import make_policy
+
+    result = run_sweep(grid, out, policy_factory=make_policy, workers=workers, ray_address=ray_address,
+                       overwrite=overwrite, progress=progress)
     console.print(f"{result.cells_run} cells run, {result.cells_skipped} already done, {result.wall_s:.1f} s; "
                   f"wrote {result.csv_path} and {out / 'plots'}")
 

@@ -10,7 +10,13 @@ import time
 import pytest
 from typer.testing import CliRunner
 
-from twin.eval.sweep import SweepError, SweepGrid, check_ray_address, run_sweep
+from policies.base import make_policy
+from twin.eval.sweep import SweepError, SweepGrid, check_ray_address
+from twin.eval.sweep import run_sweep as _run_sweep
+
+
+def run_sweep(*args, **kw):
+    return _run_sweep(*args, policy_factory=make_policy, **kw)
 
 
 def test_grid_expansion_and_validation():

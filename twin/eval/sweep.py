@@ -169,11 +169,13 @@ class SweepGrid:
 # -- running one cell ---------------------------------------------------------------------------------------
 
 @lru_cache(maxsize=16)
-def _policy(name: str):
-    """One instance per worker process and policy (loading weights once, not once per cell)."""
-    from policies.base import make_policy
+def _policy(factory, name: str):
+    """One instance per worker process and policy (loading weights once, not once per cell).
 
-    return make_policy(name)
+    `factory(name)` builds a policy (``policies.base.make_policy``): handed in by the caller,
+    because twin does not import policies outside the CLI; it pickles by reference to workers.
+    """
+    return factory(name)
 
 
 def _flatten(summary: dict, keys) -> dict:
@@ -190,15 +192,16 @@ def _flatten(summary: dict, keys) -> dict:
     return row
 
 
-def run_cell(cell: Cell, batch_size: int = 256) -> dict:
-    """Evaluate one cell; returns {"cell": ..., "metrics": {...}, "wall_s": ...}. Pure given the cell."""
+def run_cell(cell: Cell, policy_factory, batch_size: int = 256) -> dict:
+    """Evaluate one cell with ``policy_factory(cell.policy)``; returns {"cell", "metrics", timing}. Pure given
+    the cell."""
     import torch
 
     torch.set_num_threads(1)  # one core per worker: results must not depend on thread scheduling
     from twin.crowd.scenarios import ScenarioConfig
 
     t0, c0, started = time.perf_counter(), time.process_time(), time.time()
-    policy = _policy(cell.policy)
+    policy = _policy(policy_factory, cell.policy)
     scenario = ScenarioConfig(kind=cell.scenario, num_humans=cell.humans)
     if cell.world == "kinematic":
         from twin.crowd.kinematic import WorldConfig
@@ -259,22 +262,22 @@ def _init_worker() -> None:
     os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 
-def _run_local(todo: list[Cell], workers: int, batch_size: int, on_done) -> None:
+def _run_local(todo: list[Cell], workers: int, factory, batch_size: int, on_done) -> None:
     if workers == 1:
         for cell in todo:
-            on_done(run_cell(cell, batch_size))
+            on_done(run_cell(cell, factory, batch_size))
         return
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     ctx = mp.get_context("spawn")  # no forked torch/numba/MuJoCo state in the workers
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker) as pool:
-        futures = [pool.submit(run_cell, cell, batch_size) for cell in todo]
+        futures = [pool.submit(run_cell, cell, factory, batch_size) for cell in todo]
         for fut in as_completed(futures):
             on_done(fut.result())
 
 
-def _run_ray(todo: list[Cell], address: str, batch_size: int, on_done) -> None:
+def _run_ray(todo: list[Cell], address: str, factory, batch_size: int, on_done) -> None:
     import ray  # optional: the `cluster` extra
 
     if not ray.is_initialized():
@@ -283,7 +286,7 @@ def _run_ray(todo: list[Cell], address: str, batch_size: int, on_done) -> None:
         else:
             ray.init(address=address, log_to_driver=False)
     remote = ray.remote(num_cpus=1)(run_cell)
-    pending = [remote.remote(cell, batch_size) for cell in todo]
+    pending = [remote.remote(cell, factory, batch_size) for cell in todo]
     while pending:
         done, pending = ray.wait(pending, num_returns=1)
         for ref in done:
@@ -321,9 +324,11 @@ def prepare_folder(out: Path, grid: SweepGrid, overwrite: bool = False) -> Path:
     return out
 
 
-def run_sweep(grid: SweepGrid, out: Path, *, workers: int = 1, ray_address: str | None = None,
+def run_sweep(grid: SweepGrid, out: Path, *, policy_factory, workers: int = 1, ray_address: str | None = None,
               overwrite: bool = False, progress: bool = True, plots: bool = True) -> SweepResult:
-    """Run the cells of `grid` not yet in `out` and write sweep.csv (see the module docstring)."""
+    """Run the cells of `grid` not yet in `out` and write sweep.csv (see the module docstring).
+
+    `policy_factory(name)` builds a policy (``policies.base.make_policy``)."""
     from twin.provenance import provenance, write_csv, write_json
 
     if workers < 1:
@@ -351,9 +356,9 @@ def run_sweep(grid: SweepGrid, out: Path, *, workers: int = 1, ray_address: str 
 
     try:
         if ray_address is not None:
-            _run_ray(todo, ray_address, grid.batch_size, on_done)
+            _run_ray(todo, ray_address, policy_factory, grid.batch_size, on_done)
         else:
-            _run_local(todo, workers, grid.batch_size, on_done)
+            _run_local(todo, workers, policy_factory, grid.batch_size, on_done)
     finally:
         bar.close()
     wall = time.perf_counter() - t0
