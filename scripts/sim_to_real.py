@@ -247,6 +247,32 @@ class _Diagnose:
         })
 
 
+class _NearestTruth:
+    """Ground-truth NavState of the nearest `k` people only (a diagnostic: how many inputs help?)."""
+
+    def __init__(self, config, k: int) -> None:
+        from twin.loop import GroundTruthEstimator
+
+        self.inner, self.k = GroundTruthEstimator(config), k
+
+    def reset(self, world, scenario, first, seed) -> None:
+        self.inner.reset(world, scenario, first, seed)
+
+    def sense(self, world, step):
+        return self.inner.sense(world, step)
+
+    def navstate(self, step):
+        from twin.navstate import build_navstate
+
+        t, sc = step.truth, self.inner.scenario
+        idx = np.argsort(np.linalg.norm(t.human_pos_world - t.robot_pose_world[:2], axis=1), kind="stable")[: self.k]
+        return build_navstate(t.robot_pose_world[:2], t.robot_vel_world[:2], sc.robot_goal, t.human_pos_world[idx],
+                              t.human_vel_world[idx], sc.human_radius[idx], v_pref=1.0, robot_radius=sc.robot_radius)
+
+    def metrics(self) -> dict:
+        return {}
+
+
 def explain(args) -> None:
     """Re-run twin episodes that fail where the kinematic world succeeds, and print what happened before."""
     import torch
@@ -280,8 +306,29 @@ def explain(args) -> None:
                         "velocity_tracking_rmse_m_s": round(rec.velocity_tracking_rmse_m_s, 3),
                         "last_steps": last})
         print(json.dumps(summary[-1]))
+    ablation = {}
+    if args.ablate:
+        # The same episodes again under every (latency, perception) pair: which cause rescues them?
+        ids = [r.episode_id for r in bad]
+        for profile in ("zero", "jetson-agx-orin"):
+            for perception in ("ground-truth", "lidar"):
+                c = replace(cfg, perception=perception, latency=LatencyModel(profile=profile))
+                recs = [run_episode(world, policy, c, seed=args.seed, episode=k) for k in ids]
+                ablation[f"{perception}/{profile}"] = sum(r.success for r in recs)
+                print(f"ablation {perception:12s} {profile:15s}: {ablation[f'{perception}/{profile}']} of {len(ids)} "
+                      "succeed", flush=True)
+    if args.nearest:
+        # The ground-truth NavState restricted to the nearest K people, on all the cell's episodes.
+        for k in args.nearest:
+            est = _NearestTruth(replace(cfg, perception="ground-truth"), k)
+            recs = [run_episode(world, policy, replace(cfg, perception="ground-truth"), seed=args.seed, episode=e,
+                                estimator=est) for e in range(args.episodes)]
+            ablation[f"ground-truth nearest {k}/{args.profile}"] = sum(r.success for r in recs) / len(recs)
+            print(f"ground truth, nearest {k} people only, {args.profile}: success "
+                  f"{ablation[f'ground-truth nearest {k}/{args.profile}']:.2f} on {len(recs)} episodes", flush=True)
     if args.save:
-        Path(args.save).write_text(json.dumps(summary, indent=1) + "\n")
+        Path(args.save).write_text(json.dumps({"cell": str(twin_dir), "episodes": args.episodes,
+                                               "discrepant": summary, "ablation": ablation}, indent=1) + "\n")
 
 
 def main() -> None:
@@ -310,6 +357,10 @@ def main() -> None:
     ex.add_argument("--profile", default="jetson-agx-orin")
     ex.add_argument("--limit", type=int, default=8)
     ex.add_argument("--save", type=Path, default=None)
+    ex.add_argument("--ablate", action="store_true", help="Re-run the discrepant episodes under zero/Jetson latency "
+                    "x ground-truth/LiDAR.")
+    ex.add_argument("--nearest", type=int, nargs="*", default=[],
+                    help="Also run the cell's episodes with the ground-truth NavState of the nearest K people.")
     args = parser.parse_args()
     if args.cmd == "explain":
         explain(args)
