@@ -1,6 +1,6 @@
 """Distil every student from a teacher checkpoint in one resumable command (paper section IV.B, Algorithm 1).
 
-    python scripts/distill.py --teacher policies/checkpoints/teacher_qsm            # full run, ships students
+    python scripts/distill.py --teacher policies/checkpoints/teacher_qsm            # full run (~45 min), ships students
     python scripts/distill.py --teacher policies/checkpoints/teacher_qsm --quick    # minutes, ships nothing
 
 Stages (each skipped when its output exists in ``--run-dir``, so a killed run resumes; a stage
@@ -89,8 +89,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true", help="tiny data set and few iterations (minutes); ships nothing "
                    "unless --ship-dir is given")
     p.add_argument("--episodes-per-group", type=int, default=128)
-    p.add_argument("--iterations", type=int, default=None, help="per head (default 20000; --quick 300)")
-    p.add_argument("--prior-iterations", type=int, default=None)
+    p.add_argument("--iterations", type=int, default=None, help="per flow/consistency head (default 10000, "
+                   "the learning curves' choice; --quick 300)")
+    p.add_argument("--prior-iterations", type=int, default=None, help="the Gaussian priors (default 20000; "
+                   "--quick: --iterations)")
     p.add_argument("--batch-size", type=int, default=512)
     p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
     p.add_argument("--eval-episodes", type=int, default=100, help="validation episodes per learning-curve point")
@@ -126,8 +128,8 @@ def run(args, teacher_meta: dict) -> int:
     run_dir = args.run_dir or ROOT / "runs" / "distill" / (sha[:12] + ("_quick" if args.quick else ""))
     run_dir.mkdir(parents=True, exist_ok=True)
     ship_dir = args.ship_dir if args.ship_dir is not None else (None if args.quick else ROOT / "policies" / "checkpoints")
-    iterations = args.iterations or (300 if args.quick else 20_000)
-    prior_iterations = args.prior_iterations or iterations
+    iterations = args.iterations or (300 if args.quick else 10_000)
+    prior_iterations = args.prior_iterations or (iterations if args.quick else 20_000)
     eval_every = args.eval_every or max(iterations // 4, 1)
     eval_episodes = 10 if args.quick and args.eval_episodes == 100 else args.eval_episodes
     command = "python " + " ".join(["scripts/distill.py", *sys.argv[1:]])
@@ -242,7 +244,7 @@ def run(args, teacher_meta: dict) -> int:
     def flow_stage(stage: str, kind: str, start_key: str, end_key: str, extra: dict) -> None:
         if not wants(stage) or done(stage):
             return
-        m = new_model(kind)
+        m = new_model(kind, best if kind == "student_flow" else "full")  # the prior's covariance kind
         if kind == "student_flow":
             m.prior.load_state_dict(prior_model.prior.state_dict())
             m.prior.requires_grad_(False)
