@@ -23,7 +23,10 @@ heading (the rover does not know its true heading), with a yaw-hold term
 ``wz = -heading_hold_gain_per_s * (yaw_odom - yaw_start)``; ``TwinWorld`` turns it into wheel
 speeds (mecanum inverse kinematics) for its wheel controllers. The computer is sequential: while
 an action is being computed no new one starts, so a late action (L > policy period, a *deadline
-miss*) also skips the policy steps it overlaps (``skipped_policy_steps``).
+miss*) also skips the policy steps it overlaps (``skipped_policy_steps``). With LiDAR perception the
+sensor scans the standing start scene for ``perception_warmup_s`` before the clock starts (a track
+needs 3 scans to be confirmed; without the warm-up the first action would see nobody), and the
+perception metrics score every ``perception_metrics_every``-th scan against ground truth.
 
 Episodes and scoring: episode ``k`` of ``seed`` is ``episode_scenario(config.scenario, seed, k)``,
 the very scene the kinematic world runs. At the end of every policy period the shared episode rules
