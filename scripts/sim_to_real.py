@@ -181,13 +181,15 @@ def _plot(rows: list[dict], out: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    groups = sorted({(r["policy"], r["visibility"]) for r in rows})
+    pols = sorted({r["policy"] for r in rows}, key=lambda n: (n != "teacher_qsm", n != "student_flow", n))
+    visis = [v for v in ("visible", "invisible") if any(r["visibility"] == v for r in rows)]
     conds = [("kinematic", "-", "zero"), ("twin", "ground-truth", "jetson-agx-orin"), ("twin", "lidar",
                                                                                         "jetson-agx-orin"),
              ("twin", "ground-truth", "live"), ("twin", "lidar", "live")]
     labels = ["kinematic", "twin GT, Jetson", "twin LiDAR, Jetson", "twin GT, live", "twin LiDAR, live"]
-    fig, axes = plt.subplots(1, len(groups), figsize=(4.2 * len(groups), 3.6), squeeze=False, sharey=True)
-    for ax, (pol, vis) in zip(axes[0], groups, strict=True):
+    fig, axes = plt.subplots(len(visis), len(pols), figsize=(3.6 * len(pols), 3.2 * len(visis)), squeeze=False,
+                             sharey=True)
+    for ax, (pol, vis) in zip(axes.ravel(), [(p, v) for v in visis for p in pols], strict=True):
         humans = sorted({r["humans"] for r in rows if r["policy"] == pol})
         width = 0.8 / len(conds)
         for i, ((world, perc, prof), label) in enumerate(zip(conds, labels, strict=True)):
@@ -204,7 +206,8 @@ def _plot(rows: list[dict], out: Path) -> None:
         ax.set_title(f"{pol}, robot {vis}", fontsize=10)
         ax.set_ylim(0, 1.05)
         ax.grid(axis="y", alpha=0.3)
-    axes[0][0].set_ylabel("success (95% interval)")
+    for row in axes:
+        row[0].set_ylabel("success (95% interval)")
     axes[0][-1].legend(fontsize=7, loc="lower left")
     counts = sorted({(r["humans"], r["episodes"]) for r in rows})
     per = ", ".join(f"{e} at {h} humans" for h, e in counts)
