@@ -364,8 +364,9 @@ class LidarEstimator:
         period = self.config.perception_period_s
         warmup = int(round(self.config.perception_warmup_s / period))
         for i in range(warmup):
-            detections = detect(self.lidar.scan(), self.detector_config)
-            self.tracks = self.tracker.update(detections, first.odometry_pose_world, (i - warmup) * period)
+            scan = self.lidar.scan()
+            detections = detect(scan, self.detector_config)
+            self.tracks = self.tracker.update(detections, first.odometry_pose_world, (i - warmup) * period, scan)
 
     def sense(self, world, step) -> Perceived:
         from twin.perception.detection import detect
@@ -374,7 +375,8 @@ class LidarEstimator:
         scan = self.lidar.scan()
         t1 = time.perf_counter()
         detections = detect(scan, self.detector_config)
-        self.tracks = self.tracker.update(detections, step.odometry_pose_world, step.truth.time_s)
+        # The scan is the tracker's negative evidence: a coasting track whose place the beams see through is dropped.
+        self.tracks = self.tracker.update(detections, step.odometry_pose_world, step.truth.time_s, scan)
         t2 = time.perf_counter()
         every = self.config.perception_metrics_every
         if every and self._scans % every == 0:
