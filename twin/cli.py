@@ -13,6 +13,16 @@ app = typer.Typer(add_completion=False, no_args_is_help=True,
 console = Console()
 
 
+@app.callback()
+def _headless_default() -> None:
+    """Headless by default: without a display, MuJoCo's renderer is EGL unless MUJOCO_GL says otherwise
+    (dm_control probes GLFW on import otherwise, and warns about the missing X display)."""
+    import os
+
+    if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
+        os.environ["MUJOCO_GL"] = "egl"
+
+
 @app.command("eval")
 def eval_cmd(
     policy: str = typer.Option("orca", help="Registered policy name (see `twin policies`)."),
