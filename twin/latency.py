@@ -49,6 +49,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from twin.validation import require_choice, require_in_range, require_non_negative
+
 #: The paper's action-generation times on the Jetson AGX Orin (s): (nfe, mean, max).
 PAPER_TIMES = ((100, 0.28, 0.41), (4, 0.011, 0.026))
 #: Our reading of the paper's "max": this quantile of the profile's distribution.
@@ -73,12 +75,8 @@ class DeviceProfile:
     spike_probability: float
 
     def __post_init__(self) -> None:
-        for name in ("time_per_eval_s", "lognormal_sigma", "spike_s"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0.0):
-                raise ValueError(f"DeviceProfile.{name} must be finite and >= 0, got {value!r}")
-        if not 0.0 <= self.spike_probability < 1.0:
-            raise ValueError(f"DeviceProfile.spike_probability must be in [0, 1), got {self.spike_probability!r}")
+        require_non_negative(self, "time_per_eval_s", "lognormal_sigma", "spike_s")
+        require_in_range(self, "spike_probability", 0.0, 1.0, high_open=True)
 
     def mean_s(self, nfe: int) -> float:
         return nfe * self.time_per_eval_s + self.spike_probability * self.spike_s
@@ -141,10 +139,8 @@ class LatencyModel:
     fixed_s: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.profile not in PROFILES:
-            raise ValueError(f"LatencyModel.profile must be one of {', '.join(PROFILES)}, got {self.profile!r}")
-        if not (isinstance(self.fixed_s, (int, float)) and math.isfinite(self.fixed_s) and self.fixed_s >= 0):
-            raise ValueError(f"LatencyModel.fixed_s must be a finite number of seconds >= 0, got {self.fixed_s!r}")
+        require_choice(self, "profile", tuple(PROFILES))
+        require_non_negative(self, "fixed_s")
         if self.fixed_s and self.profile != "fixed":
             raise ValueError(f"LatencyModel.fixed_s={self.fixed_s} needs profile 'fixed', got {self.profile!r}")
 

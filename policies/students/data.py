@@ -24,10 +24,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
-from policies.nets import state_tensors
 from policies.action_space import to_velocity
+from policies.nets import state_tensors
 from policies.teacher.diffusion import ddim_sample, ddpm_sample, sampling_timesteps
 from policies.teacher.policy import TeacherPolicy
+from twin.validation import require_int
 
 #: Teacher levels at which the ODE path is stored (the consistency model's discretisation), then -1.
 ODE_GRID: tuple[int, ...] = tuple(sampling_timesteps(20, 100))
@@ -53,8 +54,7 @@ class DataConfig:
 
     def __post_init__(self) -> None:
         for name in ("episodes_per_group", "teacher_nfe", "chunk", "holdout_every"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"DataConfig.{name} must be >= 1, got {getattr(self, name)}")
+            require_int(self, name, minimum=1)
 
 
 def teacher_eps_fn(teacher: TeacherPolicy, z: torch.Tensor) -> Callable:

@@ -15,6 +15,7 @@ import torch
 from torch import nn
 
 from policies.nets import mlp
+from twin.validation import require_choice, require_int, require_positive
 
 #: log(2 pi), for the Gaussian log-density.
 _LOG_2PI = math.log(2.0 * math.pi)
@@ -32,16 +33,13 @@ class HeadConfig:
     min_std: float = 1e-3
 
     def __post_init__(self) -> None:
-        if self.embed_dim <= 0:
-            raise ValueError(f"HeadConfig.embed_dim must be positive, got {self.embed_dim}")
+        require_int(self, "embed_dim", minimum=1)
         if not self.hidden or any(h <= 0 for h in self.hidden):
             raise ValueError(f"HeadConfig.hidden must be non-empty positive widths, got {self.hidden}")
         if self.time_embed_dim <= 0 or self.time_embed_dim % 2:
             raise ValueError(f"HeadConfig.time_embed_dim must be a positive even number, got {self.time_embed_dim}")
-        if self.covariance not in ("full", "diag"):
-            raise ValueError(f"HeadConfig.covariance must be 'full' or 'diag', got {self.covariance!r}")
-        if not self.min_std > 0:
-            raise ValueError(f"HeadConfig.min_std must be positive, got {self.min_std}")
+        require_choice(self, "covariance", ("full", "diag"))
+        require_positive(self, "min_std")
 
     def to_dict(self) -> dict:
         return {"embed_dim": self.embed_dim, "hidden": list(self.hidden), "time_embed_dim": self.time_embed_dim,

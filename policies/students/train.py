@@ -20,6 +20,7 @@ import torch
 from torch import nn
 
 from policies.students.model import Student
+from twin.validation import require_int
 
 Batch = dict[str, torch.Tensor]
 LossFn = Callable[[Student, Batch, torch.Generator], torch.Tensor]
@@ -40,10 +41,8 @@ class FitConfig:
 
     def __post_init__(self) -> None:
         for name in ("iterations", "batch_size", "log_every", "save_every"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"FitConfig.{name} must be >= 1, got {getattr(self, name)}")
-        if self.eval_every < 0:
-            raise ValueError(f"FitConfig.eval_every must be >= 0, got {self.eval_every}")
+            require_int(self, name, minimum=1)
+        require_int(self, "eval_every", minimum=0)
         if not 0 < self.lr_final <= self.lr:
             raise ValueError(f"FitConfig needs 0 < lr_final <= lr, got {self.lr_final}, {self.lr}")
 

@@ -41,6 +41,7 @@ import numpy as np
 from twin.contracts import Command
 from twin.crowd.scenarios import ScenarioConfig, episode_scenario
 from twin.rover.controller import WheelController, WheelControllerConfig, WheelGains
+from twin.validation import require_positive
 from twin.world.calibration import empty_scenario
 from twin.world.rover_model import DEFAULT_NUM_ROLLERS, RoverDesign
 from twin.world.scene import SceneConfig
@@ -57,11 +58,7 @@ STEP_COMMANDS: tuple[tuple[str, Command], ...] = (
 )
 
 
-def _positive(obj, *names: str) -> None:
-    for name in names:
-        value = getattr(obj, name)
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-            raise ValueError(f"{type(obj).__name__}.{name} must be positive and finite, got {value!r}")
+_positive = require_positive
 
 
 def _range(obj, name: str, low_min: float = 0.0) -> None:

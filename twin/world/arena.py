@@ -8,9 +8,9 @@ they cannot drift apart. Collision bits and geom groups come from ``twin.world.l
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
+from twin.validation import require_positive
 from twin.world.layers import FLOOR_CONAFFINITY, FLOOR_CONTYPE, GROUP_WORLD, WALL_CONAFFINITY, WALL_CONTYPE
 
 
@@ -24,10 +24,7 @@ class ArenaConfig:
     wall_thickness_m: float = 0.1
 
     def __post_init__(self) -> None:
-        for name in ("half_size_m", "wall_height_m", "wall_thickness_m"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"ArenaConfig.{name} must be positive, got {value!r}")
+        require_positive(self, "half_size_m", "wall_height_m", "wall_thickness_m")
 
     def wall_boxes(self) -> tuple[tuple[str, tuple[float, float, float], tuple[float, float, float]], ...]:
         """(name, centre, half sizes) of the four walls just outside the floor's edges (m)."""

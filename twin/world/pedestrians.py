@@ -8,12 +8,12 @@ is a physical event with a contact force. They never rotate and never touch the 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from twin.crowd.humans import HumanModel, human_velocities
+from twin.validation import require_positive
 from twin.world.layers import BIT_CHASSIS, BIT_PEDESTRIAN, BIT_WALL, GROUP_PEDESTRIAN
 
 
@@ -34,10 +34,7 @@ class PedestrianConfig:
     rgba: tuple[float, float, float, float] = (0.85, 0.55, 0.2, 1.0)
 
     def __post_init__(self) -> None:
-        for name in ("radius_m", "height_m", "mass_kg", "kv_n_s_per_m", "force_limit_n"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"PedestrianConfig.{name} must be positive, got {value!r}")
+        require_positive(self, "radius_m", "height_m", "mass_kg", "kv_n_s_per_m", "force_limit_n")
         if self.height_m <= 2.0 * self.radius_m:
             raise ValueError(
                 f"PedestrianConfig.height_m ({self.height_m}) must exceed twice radius_m ({self.radius_m})"

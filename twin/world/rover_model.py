@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Literal
 
 from twin.rover.kinematics import ROLLER_SIGNS, WHEEL_NAMES, WHEEL_X_SIGNS, WHEEL_Y_SIGNS, MecanumGeometry
+from twin.validation import require_positive
 from twin.world.arena import ArenaConfig, arena_xml
 from twin.world.layers import (
     CHASSIS_CONAFFINITY,
@@ -97,10 +98,7 @@ class RoverDesign:
             "motor_torque_limit_nm", "motor_speed_limit_rad_s", "motor_armature_kg_m2",
             "floor_friction", "fast_lateral_friction",
         )
-        for name in positive:
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"RoverDesign.{name} must be positive and finite, got {value!r}")
+        require_positive(self, *positive)
         if self.roller_sphere_radius_m >= self.wheel_radius_m:
             raise ValueError(
                 f"RoverDesign.roller_sphere_radius_m ({self.roller_sphere_radius_m}) must be smaller than "
