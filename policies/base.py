@@ -27,6 +27,7 @@ _REGISTRY: dict[str, str] = {
     "rectified_flow": "policies.students.policy:load_rectified_flow",
     "consistency": "policies.students.policy:load_consistency",
     "bc_gaussian": "policies.students.policy:load_bc_gaussian",
+    "student_flow_onnx": "policies.students.onnx_export:load_student_flow_onnx",  # ONNX Runtime
 }
 
 
