@@ -9,7 +9,9 @@ the policies interleaved repeat by repeat, so load on the shared machine hits al
 the JSON reports the median over repeats of the mean, p99 and max (and every repeat). Batch
 padding for batch invariance (``policies.batch_invariance``) is switched off: at batch 1 it would
 compute 16 rows. Students are timed in their default torch runtime (``policies``) and in the NumPy
-runtime (``numpy_runtime``, ``make_policy(name, runtime="numpy")``).
+runtime (``numpy_runtime``, ``make_policy(name, runtime="numpy")``); ``student_flow_onnx`` is
+``student_flow`` exported to ONNX and run by ONNX Runtime with intra_op_num_threads=1 and
+inter_op_num_threads=1 (``policies/students/onnx_export.py``).
 """
 
 from __future__ import annotations
@@ -33,7 +35,11 @@ POLICIES = (
     ("rectified_flow", "rectified_flow", {}),
     ("consistency", "consistency", {}),
     ("bc_gaussian", "bc_gaussian", {}),
+    # student_flow's exported graph in ONNX Runtime (one intra-op and one inter-op thread).
+    ("student_flow_onnx", "student_flow_onnx", {}),
 )
+#: Registry names without a NumPy runtime.
+NO_NUMPY = ("teacher_qsm", "student_flow_onnx")
 
 
 def recorded_states(count: int, seed: int):
@@ -78,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
             if hasattr(pol, "batch_invariant"):
                 pol.batch_invariant = False
             policies[name] = pol
-            if reg != "teacher_qsm" and not args.no_numpy:
+            if reg not in NO_NUMPY and not args.no_numpy:
                 policies[f"{name}[numpy]"] = make_policy(reg, runtime="numpy", **opts)
     gen = np.random.default_rng(0)
     for pol in policies.values():
@@ -96,7 +102,9 @@ def main(argv: list[str] | None = None) -> int:
             times[name].append(t * 1e3)
             print(f"repeat {rep} {name:18s} mean {t.mean() * 1e3:.3f} ms  p99 {np.percentile(t, 99) * 1e3:.3f} ms  "
                   f"max {t.max() * 1e3:.3f} ms", flush=True)
-    out = {"policies": {}, "settings": {"batch": 1, "torch_threads": 1, "actions_per_repeat": args.actions,
+    out = {"policies": {}, "settings": {"batch": 1, "torch_threads": 1,
+                                        "onnxruntime_threads": {"intra_op": 1, "inter_op": 1},
+                                        "actions_per_repeat": args.actions,
                                         "warmup": args.warmup, "repeats": args.repeats,
                                         "statistic": "median over repeats of each repeat's mean / p99 / max",
                                         "batch_invariant_padding": False,
