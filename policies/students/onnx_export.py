@@ -122,8 +122,10 @@ def cached_export(model, weights_sha256: str, *, cache_dir: str | os.PathLike | 
 
 def make_session(onnx_path: str | os.PathLike, *, intra_op_threads: int = 1, inter_op_threads: int = 1):
     """An ONNX Runtime CPU session with the given thread counts (1 and 1: one core, as the latency bench)."""
-    import onnxruntime as ort
-
+    try:
+        import onnxruntime as ort
+    except ImportError as err:
+        raise ImportError("student_flow_onnx needs onnxruntime: pip install 'crowdtwin[onnx]'") from err
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = intra_op_threads
     opts.inter_op_num_threads = inter_op_threads
