@@ -22,6 +22,7 @@ _REGISTRY: dict[str, str] = {
     "straight": "policies.baselines:StraightPolicy",
     "orca": "policies.baselines:OrcaPolicy",
     "teacher_qsm": "policies.teacher.policy:load_teacher",
+    "teacher_qsm_mix": "policies.teacher.mix:load_teacher_mix",  # crowd-mix teacher (issue 14)
     # Students distilled from the teacher (policies/students, issue 10).
     "student_flow": "policies.students.policy:load_student_flow",
     "rectified_flow": "policies.students.policy:load_rectified_flow",
