@@ -52,7 +52,8 @@ def main(argv: list[str]) -> None:
         b = np.abs(h[:, 2])
         print(f"  human bearing |deg| ahead(<45) {(b < 45).sum()} side(45-135) {((b >= 45) & (b <= 135)).sum()} "
               f"behind(>135) {(b > 135).sum()}")
-        print(f"  human speed median {np.median(h[:, 3]):.2f}; goal dist at collision median {np.median(h[:, 4]):.1f} m")
+        print(f"  human speed median {np.median(h[:, 3]):.2f}; "
+              f"goal dist at collision median {np.median(h[:, 4]):.1f} m")
 
 
 if __name__ == "__main__":
