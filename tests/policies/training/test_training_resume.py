@@ -125,7 +125,8 @@ def test_a_run_interrupted_mid_phase_resumes_to_the_same_totals(tmp_path, monkey
     assert where == ["tick:critic"]
     resumed = check_finished_run(out)
     assert resumed["demo_transitions"] == reference["demo_transitions"]  # same seeds, same demonstrations
-    assert len(resumed["commands"]) == 2 and "started at 0.00" not in resumed["commands"][1]
+    starts = [float(c.rsplit("started at ", 1)[1].split()[0]) for c in resumed["commands"]]
+    assert len(starts) == 2 and starts[1] >= starts[0]  # the resumed segment continues the run's clock
 
 
 def test_resuming_with_another_network_is_one_line_and_exit_2(tmp_path, capsys):
