@@ -222,11 +222,10 @@ def test_rows_do_not_depend_on_their_batch(kind, rng):
         np.testing.assert_array_equal(policy.act(s.select(idx), noise=noise[idx]), full[:b])
 
 
-@pytest.mark.parametrize("kind", KINDS)
-@pytest.mark.parametrize("covariance", ["full", "diag"])
+# The covariance kind only matters for the kinds with a prior (rectified flow and consistency have none).
+@pytest.mark.parametrize("kind,covariance", [(k, c) for k in KINDS for c in ("full", "diag")
+                                             if c == "full" or k not in ("rectified_flow", "consistency")])
 def test_numpy_runtime_matches_torch(kind, covariance, rng):
-    if kind in ("rectified_flow", "consistency") and covariance == "diag":
-        pytest.skip("no prior")
     m = tiny(kind, covariance)
     with torch.no_grad():  # non-trivial weights everywhere, including the off-diagonal term
         for p in m.parameters():
