@@ -114,7 +114,8 @@ def parse_pairs(items: list[str]) -> list[tuple[str, str]]:
 
 
 def parse_levels(items: list[str]) -> None:
-    """--levels factor=a,b,c replaces the non-nominal levels tried (the nominal is always run)."""
+    """--levels factor=a,b,c replaces the non-nominal levels tried (the nominal is always run; pairs keep
+    PAIR_LEVELS, so widening a factor's range re-uses every finished pair point)."""
     for item in items:
         f, sep, vals = item.partition("=")
         if not sep or f not in FACTORS:
@@ -129,7 +130,6 @@ def parse_levels(items: list[str]) -> None:
             levels = tuple(int(v) for v in levels)
         _, nom, label = FACTORS[f]
         FACTORS[f] = ((nom, *[v for v in levels if v != nom]), nom, label)
-        PAIR_LEVELS[f] = tuple(v for v in levels if v != nom)[-2:] or PAIR_LEVELS[f]
 
 
 # -------------------------------------------------------------------------------------------------- cells

@@ -23,7 +23,7 @@ def rb():
 TINY = ["--policies", "student_flow", "--episodes", "1", "--nominal-humans", "2", "--wheels", "fast",
         "--circle-radius-m", "1.5",
         "--levels", "friction=0.3", "mass=2", "torque=0.3", "range_noise_mm=60", "dropout_pct=5", "latency_s=0.4",
-        "humans=3", "--pairs", "latency_s:friction"]
+        "humans=3", "--pairs", "latency_s:dropout_pct"]
 
 
 def test_end_to_end_writes_rows_breakpoints_and_figure(rb, tmp_path):
@@ -33,7 +33,8 @@ def test_end_to_end_writes_rows_breakpoints_and_figure(rb, tmp_path):
     assert list(rows[0]) == list(rb.CSV_COLUMNS)
     points = [r["point"] for r in rows]
     assert points == ["nominal", "friction=0.3", "mass=2", "torque=0.3", "range_noise_mm=60", "dropout_pct=5",
-                      "latency_s=0.4", "humans=3", "latency_s=0.4+friction=0.3"]
+                      "latency_s=0.4", "humans=3", "latency_s=0.25+dropout_pct=5",
+                      "latency_s=0.4+dropout_pct=5"]
     assert {r["episodes"] for r in rows} == {"1"}
     by = {r["point"]: r for r in rows}
     assert by["nominal"]["humans"] == "2" and by["humans=3"]["humans"] == "3"
