@@ -25,10 +25,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -44,18 +42,23 @@ STUDENTS = ("bc_gaussian", "student_flow", "rectified_flow", "consistency")
 VALIDATION_SCENES = (("circle", 15, "visible"), ("square", 20, "invisible"))
 
 
-def git_commit() -> str | None:
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--", "policies/students", "scripts/distill.py"],
-                               cwd=ROOT, capture_output=True, text=True).stdout.strip()
-        return out.stdout.strip() + ("+dirty" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return None
+def git_commit() -> str:
+    """The commit the students are trained from, marked "+dirty" when tracked files differ from it."""
+    from twin.provenance import git_commit as commit
+    from twin.provenance import git_dirty
+
+    return commit() + ("+dirty" if git_dirty() else "")
 
 
 def progress_bar():
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                     TimeRemainingColumn(), transient=False)
@@ -116,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def run(args, teacher_meta: dict) -> int:
-    from policies.students.data import DataConfig, collect_states, label_ode, label_paired, ODE_GRID, DEFAULT_GROUPS
+    from policies.students.data import DEFAULT_GROUPS, ODE_GRID, DataConfig, collect_states, label_ode, label_paired
     from policies.students.heads import HeadConfig
     from policies.students.model import Student, StudentConfig
     from policies.students.policy import StudentPolicy, save_student

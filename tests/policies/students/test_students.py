@@ -11,8 +11,8 @@ import pytest
 import torch
 
 from policies.checkpoint import CheckpointError, save_checkpoint
-from policies.nets import EncoderConfig, state_tensors
-from policies.students.heads import GaussianPrior, HeadConfig
+from policies.nets import EncoderConfig
+from policies.students.heads import HeadConfig
 from policies.students.model import KINDS, Student, StudentConfig
 from policies.students.policy import StudentPolicy, load_student, load_student_model, save_student
 from policies.students.train import ConsistencyLoss, FitConfig, fit, flow_loss, prior_loss
