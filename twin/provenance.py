@@ -74,7 +74,7 @@ def atomic_write_text(path: Path | str, text: str) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w") as f:
+        with os.fdopen(fd, "w", newline="") as f:  # the text exactly as given (CSV rows keep their CRLF)
             f.write(text)
             f.flush()
             os.fsync(f.fileno())
@@ -87,7 +87,7 @@ def atomic_write_text(path: Path | str, text: str) -> Path:
 
 def write_json(path: Path | str, data, *, indent: int = 2) -> Path:
     """Atomically write `data` as JSON (NaN written as null-free JSON numbers are kept as NaN)."""
-    return atomic_write_text(path, json.dumps(data, indent=indent, default=_json_default) + "\n")
+    return atomic_write_text(path, json.dumps(data, indent=indent, default=json_default) + "\n")
 
 
 def write_csv(path: Path | str, rows: Iterable[Mapping], fieldnames: Sequence[str] | None = None) -> Path:
@@ -102,13 +102,18 @@ def write_csv(path: Path | str, rows: Iterable[Mapping], fieldnames: Sequence[st
     return atomic_write_text(path, buf.getvalue())
 
 
-def _json_default(obj):
+def json_default(obj):
+    """JSON fallback for numpy scalars and arrays, paths and dataclasses (``json.dumps(default=...)``)."""
+    import dataclasses
+
     import numpy as np
 
-    if isinstance(obj, np.generic):
+    if isinstance(obj, (np.floating, np.integer, np.bool_)):
         return obj.item()
     if isinstance(obj, np.ndarray):
         return obj.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
+    if isinstance(obj, os.PathLike):
+        return os.fspath(obj)
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return dataclasses.asdict(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")

@@ -46,6 +46,7 @@ from pathlib import Path
 from typing import Any
 
 from twin.paths import OutputPathError, check_output_dir
+from twin.provenance import atomic_write_text, json_default
 
 
 class RunFolderError(ValueError):
@@ -55,40 +56,14 @@ class RunFolderError(ValueError):
 CONFIG_FILE, SUMMARY_FILE, PROVENANCE_FILE = "config.json", "summary.json", "provenance.json"
 
 
-def _json_default(obj: Any) -> Any:
-    import numpy as np
-
-    if isinstance(obj, (np.floating, np.integer, np.bool_)):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, os.PathLike):
-        return os.fspath(obj)
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return dataclasses.asdict(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
-
-
 def to_json(obj: Any, *, indent: int | None = 2) -> str:
     """JSON text of `obj` (numpy scalars/arrays, paths and dataclasses allowed); key order kept."""
-    return json.dumps(obj, indent=indent, default=_json_default)
+    return json.dumps(obj, indent=indent, default=json_default)
 
 
 def canonical(obj: Any) -> Any:
     """`obj` as plain JSON values (tuples -> lists, numpy -> Python), for comparison."""
-    return json.loads(json.dumps(obj, default=_json_default))
-
-
-def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
-    """Write `text` to a temporary name next to `path`, fsync, then rename it over `path`."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "w", newline="") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    return path
+    return json.loads(json.dumps(obj, default=json_default))
 
 
 def atomic_write_json(path: str | os.PathLike, obj: Any) -> Path:
