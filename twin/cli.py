@@ -53,7 +53,7 @@ def eval_cmd(
     from policies.base import make_policy
     from twin.crowd.kinematic import WorldConfig
     from twin.crowd.scenarios import CrowdPlacementError, ScenarioConfig
-    from twin.eval.run_folder import RunFolderError, check_run_folder, open_run_folder
+    from twin.eval.run_folder import RunFolderError, check_run_folder
     from twin.eval.runner import evaluate, run_in_folder
     from twin.noise import check_seed
 
@@ -97,12 +97,7 @@ def eval_cmd(
         "weights_sha256": getattr(pol, "metadata", {}).get("weights_sha256"),
         "episodes": episodes, "seed": seed, "world_config": replace(cfg, num_envs=1).to_dict(),
     }
-    folder = None
-    if out is not None:
-        try:
-            folder = open_run_folder(out, resolved, overwrite=overwrite, resume=resume)
-        except RunFolderError as exc:
-            raise typer.BadParameter(str(exc), param_hint="--out") from exc
+    folder = _open_folder(out, resolved, overwrite=overwrite, resume=resume)
     try:
         if folder is None:
             result = evaluate(pol, cfg, episodes=episodes, seed=seed, batch_size=batch_size, progress=progress)
@@ -131,6 +126,18 @@ def _uses_function_evaluations(policy: str, options: dict) -> bool:
 
     base = {k: v for k, v in options.items() if k == "checkpoint"}
     return bool(getattr(make_policy(policy, **base), "nfe", 0))
+
+
+def _open_folder(out: Path | None, resolved: dict, *, overwrite: bool, resume: bool):
+    """The run folder of `--out` (None without it); a refusal is a one-line `--out` error."""
+    if out is None:
+        return None
+    from twin.eval.run_folder import RunFolderError, open_run_folder
+
+    try:
+        return open_run_folder(out, resolved, overwrite=overwrite, resume=resume)
+    except RunFolderError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--out") from exc
 
 
 def _print_summary(summary: dict, title: str) -> None:
@@ -330,7 +337,7 @@ def validate_cmd(
     """Validate a policy in the MuJoCo twin's closed loop (perception, latency, wheels, physics)."""
     from policies.base import make_policy
     from twin.crowd.scenarios import CrowdPlacementError, ScenarioConfig
-    from twin.eval.run_folder import RunFolderError, check_run_folder, open_run_folder
+    from twin.eval.run_folder import RunFolderError, check_run_folder
     from twin.latency import PROFILES, LatencyModel
     from twin.loop import LoopConfig, check_scenes, make_estimator, validate
     from twin.noise import check_seed
@@ -387,12 +394,7 @@ def validate_cmd(
         "episodes": episodes, "seed": seed, "loop_config": cfg.to_dict(),
     }
     observers = _viz_observers(video, rerun)
-    folder = None
-    if out is not None:
-        try:
-            folder = open_run_folder(out, resolved, overwrite=overwrite, resume=resume)
-        except RunFolderError as exc:
-            raise typer.BadParameter(str(exc), param_hint="--out") from exc
+    folder = _open_folder(out, resolved, overwrite=overwrite, resume=resume)
     try:
         if folder is None:
             result = validate(pol, cfg, episodes=episodes, seed=seed, progress=progress, observers=observers)

@@ -82,6 +82,7 @@ from twin.episode import (
 from twin.latency import LatencyModel
 from twin.navstate import build_navstate
 from twin.noise import EpisodeNoise
+from twin.validation import integer_ratio
 
 #: Random-stream ids of ``episode_key(seed, episode, stream)`` used by the loop (scene 0, visibility 1
 #: and policy noise 2 are the kinematic world's and twin.noise's).
@@ -93,9 +94,8 @@ _OUTCOME_NAMES = {ONGOING: None, TIMEOUT: "timeout", COLLISION: "collision", SUC
 
 def _ticks(period_s: float, base_s: float, what: str) -> int:
     """`period_s` / `base_s` as an integer >= 1, or a ValueError naming both."""
-    ratio = period_s / base_s
-    n = round(ratio)
-    if n < 1 or abs(ratio - n) > 1e-9 * max(1.0, ratio):
+    n = integer_ratio(period_s, base_s)
+    if n is None:
         raise ValueError(f"LoopConfig: {what}")
     return n
 

@@ -24,7 +24,7 @@ import math
 import numpy as np
 from numba import njit
 
-from twin.crowd.scenarios import STREAM_SCENARIO, STREAM_VISIBILITY, stream_key
+from twin.crowd.scenarios import GOLDEN64, STREAM_SCENARIO, STREAM_VISIBILITY, mix64, stream_key
 
 #: Stream id of policy noise in ``stream_key(seed, episode, stream)``; distinct from the scene streams.
 STREAM_POLICY_NOISE = 2
@@ -86,28 +86,18 @@ class EpisodeNoise:
         return out.reshape((self.batch_size, *shape))
 
 
-_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
-
-
-@njit(cache=True)
-def _mix(z):
-    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    return z ^ (z >> np.uint64(31))
-
-
 @njit(cache=True)
 def _fill_normals(seed, episode_ids, steps, draw, out):
     two_pi = 2.0 * np.pi
     n = out.shape[1]
     for b in range(out.shape[0]):
         key = stream_key(seed, episode_ids[b], np.uint64(STREAM_POLICY_NOISE))
-        state = _mix(_mix(key ^ (steps[b] + _GOLDEN)) ^ (draw + _GOLDEN))
+        state = mix64(mix64(key ^ (steps[b] + GOLDEN64)) ^ (draw + GOLDEN64))
         for i in range(0, n, 2):
-            state += _GOLDEN
-            u1 = float(_mix(state) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
-            state += _GOLDEN
-            u2 = float(_mix(state) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+            state += GOLDEN64
+            u1 = float(mix64(state) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+            state += GOLDEN64
+            u2 = float(mix64(state) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
             r = np.sqrt(-2.0 * np.log(1.0 - u1))  # 1 - u1 in (0, 1]: no log(0)
             out[b, i] = r * np.cos(two_pi * u2)
             if i + 1 < n:

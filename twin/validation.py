@@ -70,3 +70,16 @@ def require_choice(config: Any, name: str, choices: tuple) -> None:
     """The named field is one of `choices`."""
     if _value(config, name) not in choices:
         raise _fail(config, name, "one of " + "/".join(map(str, choices)))
+
+
+def integer_ratio(period_s: float, base_s: float) -> int | None:
+    """`period_s` / `base_s` when it is an integer >= 1 (to 1e-9 relative), else None.
+
+    Rates are checked with it: a LiDAR, controller or policy period must be a whole number of
+    physics steps; the caller says which in its error.
+    """
+    ratio = period_s / base_s
+    n = round(ratio)
+    if n < 1 or abs(ratio - n) > 1e-9 * max(1.0, ratio):
+        return None
+    return int(n)

@@ -127,11 +127,12 @@ def placement_error(config: ScenarioConfig) -> CrowdPlacementError:
 # so a batch of episodes can be placed in one compiled call and each episode's draws depend only
 # on its key, never on the slot or batch it runs in.
 
-_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+GOLDEN64 = np.uint64(0x9E3779B97F4A7C15)
 
 
 @njit(cache=True)
-def _mix(z):
+def mix64(z):
+    """SplitMix64's finaliser: the bit mixer of every per-episode stream (scenes, visibility, policy noise)."""
     z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
     z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
     return z ^ (z >> np.uint64(31))
@@ -139,14 +140,14 @@ def _mix(z):
 
 @njit(cache=True)
 def stream_key(seed, episode_id, stream):
-    return _mix(_mix(_mix(seed + _GOLDEN) ^ (episode_id + _GOLDEN)) ^ (stream + _GOLDEN))
+    return mix64(mix64(mix64(seed + GOLDEN64) ^ (episode_id + GOLDEN64)) ^ (stream + GOLDEN64))
 
 
 @njit(cache=True)
 def uniform(state):
     """Next U[0, 1) double of the SplitMix64 stream in `state` (uint64 array of one element)."""
-    state[0] += _GOLDEN
-    return float(_mix(state[0]) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+    state[0] += GOLDEN64
+    return float(mix64(state[0]) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
 
 
 @njit(cache=True)

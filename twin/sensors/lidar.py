@@ -57,7 +57,14 @@ import numpy as np
 from numba import njit
 
 from twin.contracts import LaserScan
-from twin.validation import require_choice, require_in_range, require_int, require_non_negative, require_positive
+from twin.validation import (
+    integer_ratio,
+    require_choice,
+    require_in_range,
+    require_int,
+    require_non_negative,
+    require_positive,
+)
 from twin.world.layers import LIDAR_GEOMGROUP
 
 
@@ -130,9 +137,8 @@ class LidarConfig:
 
     def check_physics_step(self, physics_dt_s: float) -> int:
         """Physics steps per scan; a ValueError when the scan period is not a whole number of them."""
-        ratio = self.period_s / physics_dt_s
-        n = round(ratio)
-        if n < 1 or abs(ratio - n) > 1e-9 * max(1.0, ratio):
+        n = integer_ratio(self.period_s, physics_dt_s)
+        if n is None:
             raise ValueError(
                 f"LidarConfig.rate_hz={self.rate_hz}: the scan period {self.period_s:g} s is not an integer "
                 f"multiple of the physics step {physics_dt_s:g} s"

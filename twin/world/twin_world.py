@@ -27,6 +27,7 @@ from twin.rover.controller import GAINS_FILE, WheelController, WheelControllerCo
 from twin.rover.encoders import EncoderConfig, draw_noise, read_counts
 from twin.rover.kinematics import WHEEL_NAMES, wheel_matrix
 from twin.rover.odometry import WheelOdometry
+from twin.validation import integer_ratio
 from twin.world.calibration_store import (  # noqa: F401  (CALIBRATION_FILE, calibration_key: old import path)
     CALIBRATION_FILE,
     calibrated_wheel_radius,
@@ -39,9 +40,8 @@ from twin.world.stepper import run_physics
 
 
 def _multiple_of(value: float, base: float, name: str) -> int:
-    ratio = value / base
-    n = round(ratio)
-    if n < 1 or abs(ratio - n) > 1e-9 * max(1.0, ratio):
+    n = integer_ratio(value, base)
+    if n is None:
         raise ValueError(f"TwinWorldConfig.{name} ({value} s) must be an integer multiple of physics_dt_s ({base} s)")
     return n
 
