@@ -13,7 +13,7 @@ from typing import Any
 
 from twin.contracts import Policy
 
-__all__ = ["Policy", "available_policies", "make_policy", "register"]
+__all__ = ["Policy", "available_policies", "make_policy", "policy_options", "register"]
 
 
 # name -> "module:factory". Factories take keyword options and return a Policy. Entries are
@@ -43,10 +43,21 @@ def available_policies() -> list[str]:
     return sorted(_REGISTRY)
 
 
-def make_policy(name: str, **options: Any) -> Policy:
-    """Build the policy registered as `name` with keyword `options` (e.g. nfe=3, device="cpu")."""
+def _factory(name: str) -> Callable[..., Policy]:
     if name not in _REGISTRY:
         raise ValueError(f"unknown policy {name!r}; available: {', '.join(available_policies())}")
     module_name, factory_name = _REGISTRY[name].split(":")
-    factory: Callable[..., Policy] = getattr(importlib.import_module(module_name), factory_name)
-    return factory(**options)
+    return getattr(importlib.import_module(module_name), factory_name)
+
+
+def policy_options(name: str) -> frozenset[str]:
+    """The keyword options the factory of `name` takes (e.g. {"nfe", "sampler", ...}, or "runtime" for students)."""
+    import inspect
+
+    params = inspect.signature(_factory(name)).parameters.values()
+    return frozenset(p.name for p in params if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD))
+
+
+def make_policy(name: str, **options: Any) -> Policy:
+    """Build the policy registered as `name` with keyword `options` (e.g. nfe=3, device="cpu")."""
+    return _factory(name)(**options)

@@ -27,11 +27,12 @@ from pathlib import Path
 import numpy as np
 
 
-def make_policy_for_bench(name: str):
-    from policies.base import make_policy
+def make_policy_for_bench(name: str, runtime: str = "numpy"):
+    from policies.base import make_policy, policy_options
 
+    options = {"runtime": runtime} if "runtime" in policy_options(name) else {}
     try:
-        return make_policy(name), name
+        return make_policy(name, **options), name + (f" ({runtime} runtime)" if options else "")
     except (ValueError, TypeError, OSError) as err:
         print(f"{name}: {err}; the teacher at 4 DDIM evaluations stands in")
         return make_policy("teacher_qsm", nfe=4, sampler="ddim"), "teacher_qsm@ddim4 (student stand-in)"
@@ -72,6 +73,11 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=2, help="Fixed-seed episodes per repeat.")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--pedestrians", type=int, nargs="+", default=[5, 20])
+    parser.add_argument("--runtime", choices=("numpy", "torch"), default="numpy",
+                        help="students' runtime (twin validate's default: numpy)")
+    parser.add_argument("--wheels", nargs="+", choices=("rollers", "fast"), default=["rollers", "fast"])
+    parser.add_argument("--perception", nargs="+", choices=("lidar", "ground-truth"),
+                        default=["lidar", "ground-truth"])
     args = parser.parse_args()
 
     import torch
@@ -83,9 +89,9 @@ def main() -> None:
 
     check_output_file(args.out, suffixes=(".json",))
     torch.set_num_threads(1)
-    policy, label = make_policy_for_bench(args.policy)
+    policy, label = make_policy_for_bench(args.policy, args.runtime)
     policy.batch_invariant = False  # as `twin validate` runs it: one scene per call, no row padding
-    cells = [(w, n, p) for w in ("rollers", "fast") for n in args.pedestrians for p in ("lidar", "ground-truth")]
+    cells = [(w, n, p) for w in args.wheels for n in args.pedestrians for p in args.perception]
     configs = {}
     for w, n, p in cells:
         sc = ScenarioConfig(num_humans=n)

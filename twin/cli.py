@@ -329,13 +329,16 @@ def validate_cmd(
     nfe: int | None = typer.Option(None, min=1, help="Function evaluations per action (learned policies)."),
     sampler: str | None = typer.Option(None, help="Diffusion sampler of the teacher: 'ddpm' or 'ddim' (ODE)."),
     checkpoint: Path | None = typer.Option(None, help="Weights stem (.safetensors/.json) instead of the shipped ones."),
+    runtime: str = typer.Option("auto", help="Inference runtime of the students: 'numpy' (the batch-1 fast path, "
+                                "one action per call as on the robot), 'torch', or 'auto' (numpy where the "
+                                "policy has it, else its only runtime)."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
     video: Path | None = typer.Option(None, help="MP4 of every episode run, in order (top-down, overlays; "
                                       "see `twin render` for one episode with more options)."),
     rerun: Path | None = typer.Option(None, help="Rerun recording (.rrd) of every episode run."),
 ) -> None:
     """Validate a policy in the MuJoCo twin's closed loop (perception, latency, wheels, physics)."""
-    from policies.base import make_policy
+    from policies.base import make_policy, policy_options
     from twin.crowd.scenarios import CrowdPlacementError, ScenarioConfig
     from twin.eval.run_folder import RunFolderError, check_run_folder
     from twin.latency import PROFILES, LatencyModel
@@ -345,7 +348,8 @@ def validate_cmd(
 
     for value, allowed, hint in ((scenario, ("circle", "square"), "--scenario"),
                                  (perception, ("ground-truth", "lidar"), "--perception"),
-                                 (wheels, ("rollers", "fast"), "--wheels")):
+                                 (wheels, ("rollers", "fast"), "--wheels"),
+                                 (runtime, ("auto", "numpy", "torch"), "--runtime")):
         if value not in allowed:
             raise typer.BadParameter(f"{value!r} is not one of {', '.join(allowed)}", param_hint=hint)
     try:
@@ -366,6 +370,10 @@ def validate_cmd(
             raise typer.BadParameter(str(exc), param_hint="--out") from exc
     options = {k: v for k, v in (("nfe", nfe), ("sampler", sampler), ("checkpoint", checkpoint)) if v is not None}
     try:
+        if "runtime" in policy_options(policy):
+            options["runtime"] = "torch" if runtime == "torch" else "numpy"
+        elif runtime == "numpy":
+            raise ValueError(f"--runtime numpy does not apply to {policy!r}: it has one runtime")
         pol = make_policy(policy, **options)
         if (nfe is not None or sampler is not None) and not _uses_function_evaluations(policy, options):
             raise ValueError(f"--nfe/--sampler do not apply to {policy!r}: it is analytic (no function evaluations)")

@@ -9,6 +9,8 @@ teacher it was not distilled from.
 
 from __future__ import annotations
 
+import functools
+
 import os
 from pathlib import Path
 from typing import Any
@@ -189,20 +191,11 @@ def with_steps(model: Student, steps: int) -> Student:
     return other.eval()
 
 
-def load_student_flow(**options: Any) -> StudentPolicy:
-    return load_student("student_flow", **options)
-
-
-def load_rectified_flow(**options: Any) -> StudentPolicy:
-    return load_student("rectified_flow", **options)
-
-
-def load_consistency(**options: Any) -> StudentPolicy:
-    return load_student("consistency", **options)
-
-
-def load_bc_gaussian(**options: Any) -> StudentPolicy:
-    return load_student("bc_gaussian", **options)
+#: Registry factories: ``load_student`` bound to each kind (``policies.base.policy_options`` sees its keywords).
+load_student_flow = functools.partial(load_student, "student_flow")
+load_rectified_flow = functools.partial(load_student, "rectified_flow")
+load_consistency = functools.partial(load_student, "consistency")
+load_bc_gaussian = functools.partial(load_student, "bc_gaussian")
 
 
 def reference_inputs(policy: StudentPolicy, batch: int = 8, humans: int = 10) -> tuple[NavState, np.ndarray]:

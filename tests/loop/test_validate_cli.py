@@ -30,12 +30,31 @@ FAST = ["--wheels", "fast", "--humans", "2", "--device-profile", "zero", "--no-p
     (["--seed", "-1"], "--seed"),
     (["--policy", "teacher_qsm", "--checkpoint", "/nonexistent/teacher"], "teacher"),
     (["--policy", "orca", "--nfe", "3"], "do not apply"),
+    (["--policy", "orca", "--runtime", "numpy"], "does not apply"),
+    (["--runtime", "tensorflow"], "--runtime"),
 ])
 def test_bad_input_is_a_one_line_error_with_status_2(args, hint):
     result = CliRunner().invoke(app, ["validate", *FAST, *args])
     assert result.exit_code == 2, result.output
     assert hint in result.output
     assert "Traceback" not in result.output
+
+
+def test_students_run_in_the_numpy_runtime_by_default_and_torch_on_request(tmp_path):
+    import numpy as np
+
+    summaries = {}
+    for runtime in ("auto", "torch"):
+        out = tmp_path / runtime
+        args = ["validate", *FAST, "--episodes", "2", "--runtime", runtime, "--out", str(out)]
+        result = CliRunner().invoke(app, args)
+        assert result.exit_code == 0, result.output
+        config = json.loads((out / "config.json").read_text())
+        assert config["policy_options"]["runtime"] == ("numpy" if runtime == "auto" else "torch")
+        summaries[runtime] = json.loads((out / "summary.json").read_text())
+    # The same math (within 1e-5 per action): the same outcomes on these scenes.
+    for key in ("success_rate", "collision_rate"):
+        np.testing.assert_allclose(summaries["auto"][key]["mean"], summaries["torch"][key]["mean"])
 
 
 def test_unwritable_or_file_out_is_refused_before_work(tmp_path):

@@ -9,7 +9,8 @@ API (what the closed loop calls)::
 Call ``scan()`` every ``1 / rate_hz`` of simulated time (``LidarConfig.check_physics_step`` says
 whether that period is a whole number of physics steps; ``Lidar`` refuses a model where it is not).
 The rover never sees itself: rays carry ``twin.world.layers.LIDAR_GEOMGROUP``, which drops every
-rover geom group (``bodyexclude`` would drop one body only, not the wheels and rollers).
+rover geom group (``bodyexclude`` would drop one body only, not the wheels and rollers). The rays are
+cast in a copy of the ray-visible geoms only (``twin.sensors.ray_scene``), with the same hits.
 
 Defaults: the UST-20LX data sheet (Hokuyo UST-20LX specification, doc. C-42-04015): 270 degree
 field of view, 0.25 degree angular resolution (1081 beams), 25 ms scan (40 Hz), 0.06-20 m range,
@@ -57,6 +58,7 @@ import numpy as np
 from numba import njit
 
 from twin.contracts import LaserScan
+from twin.sensors.ray_scene import RayScene
 from twin.validation import (
     integer_ratio,
     require_choice,
@@ -104,6 +106,9 @@ class LidarConfig:
     miss_value: str = "max"
     model_skew: bool = True
     skew_chunks: int = 4
+    #: Cast in a copy of the ray-visible geoms only (``twin.sensors.ray_scene``): the same hits, about
+    #: twice as fast; False casts in the full model (the rover's geoms rejected by the group mask).
+    ray_scene: bool = True
     site: str = "rover/lidar"
     noise: LidarNoise = LidarNoise()
 
@@ -160,11 +165,16 @@ class Lidar:
         self.angle_min = -half
         self.angle_increment = math.radians(config.resolution_deg)
         self._angles = self.angle_min + self.angle_increment * np.arange(n)
+        self._cos, self._sin = np.cos(self._angles), np.sin(self._angles)
         # Beam i is taken (n - 1 - i) * time_increment before the last one (taken now).
         self._dt_beam = (np.arange(n) - (n - 1)) * config.time_increment_s
-        self._chunks = np.array_split(np.arange(n), config.skew_chunks if config.model_skew else 1)
+        chunks = np.array_split(np.arange(n), config.skew_chunks if config.model_skew else 1)
+        #: Beams bounds[k]:bounds[k + 1] form chunk k; _dt_chunk[k] is the time of its middle beam.
+        self._bounds = np.array([int(c[0]) for c in chunks] + [n], dtype=np.int64)
+        self._dt_chunk = np.array([self._dt_beam[(int(c[0]) + int(c[-1])) // 2] for c in chunks])
         self._geom = np.zeros(n, np.int32)
         self._dist = np.zeros(n)
+        self._rays = RayScene.build(model, LIDAR_GEOMGROUP) if config.ray_scene else None
         self._vel = np.zeros(6)
         #: Noise-free geom id of each beam's hit (-1: none) in the last scan: ground truth for metrics only.
         self.true_geom = np.full(n, -1, np.int32)
@@ -182,21 +192,23 @@ class Lidar:
             wz = float(self._vel[2])
         # World-frame beam directions (the scan plane tilts with the rover), each turned back by the
         # yaw the rover made since that beam was taken.
-        vec = _beam_directions(self._angles, rot, wz * self._dt_beam)
+        vec = _beam_directions(self._cos, self._sin, rot, wz * cfg.time_increment_s)
         geom, dist = self._geom, self._dist
-        for idx in self._chunks:
-            i0, i1 = int(idx[0]), int(idx[-1]) + 1
-            if cfg.model_skew:
-                pnt = origin + lin * self._dt_beam[(i0 + i1 - 1) // 2]
-            else:
-                pnt = origin
-            mujoco.mj_multiRay(
-                model, data, np.ascontiguousarray(pnt, dtype=np.float64), vec[i0:i1].ravel(),
-                LIDAR_GEOMGROUP, 1, -1, geom[i0:i1], dist[i0:i1], None, i1 - i0, cfg.range_max_m,
-            )
+        # Chunk k of the beams is cast from where the sensor was at the chunk's middle beam.
+        pnts = origin + (np.outer(self._dt_chunk, lin) if cfg.model_skew else 0.0 * self._dt_chunk[:, None])
+        if self._rays is not None:
+            self._rays.sync(data)
+            self._rays.cast(pnts, vec, self._bounds, geom, dist, cfg.range_max_m)
+        else:
+            flat = vec.reshape(-1)
+            for k in range(len(self._bounds) - 1):
+                i0, i1 = int(self._bounds[k]), int(self._bounds[k + 1])
+                mujoco.mj_multiRay(model, data, pnts[k], flat[3 * i0:3 * i1], LIDAR_GEOMGROUP, 1, -1, geom[i0:i1],
+                                   dist[i0:i1], None, i1 - i0, cfg.range_max_m)
         hit = (geom >= 0) & (dist <= cfg.range_max_m)
         truth = np.where(hit, dist, np.inf)
-        self.true_geom = np.where(hit, geom, -1).astype(np.int32)
+        ids = self._rays.source_ids(geom) if self._rays is not None else geom
+        self.true_geom = np.where(hit, ids, -1).astype(np.int32)
         self.true_ranges = truth
         ranges = apply_noise(truth, cfg, self.rng)
         return LaserScan(
@@ -223,18 +235,21 @@ def apply_noise(true_ranges: np.ndarray, config: LidarConfig, rng: np.random.Gen
 
 
 @njit(cache=True)
-def _beam_directions(angles, rot, yaw_back):
-    n = angles.shape[0]
+def _beam_directions(cos_a, sin_a, rot, yaw_step):
+    """World-frame unit directions of the beams at sensor angles (cos_a, sin_a), beam i turned back by
+    ``(n - 1 - i) * yaw_step`` about z (the yaw made since it was taken). The turn is built by rotating one
+    step at a time from the last beam (error about n * 1e-16 rad, far below the beam spacing)."""
+    n = cos_a.shape[0]
     vec = np.empty((n, 3))
-    for i in range(n):
-        ca, sa = math.cos(angles[i]), math.sin(angles[i])
+    cd, sd = math.cos(yaw_step), math.sin(yaw_step)
+    c, s = 1.0, 0.0
+    for i in range(n - 1, -1, -1):
+        ca, sa = cos_a[i], sin_a[i]
         x = rot[0, 0] * ca + rot[0, 1] * sa
         y = rot[1, 0] * ca + rot[1, 1] * sa
         z = rot[2, 0] * ca + rot[2, 1] * sa
-        if yaw_back[i] != 0.0:
-            c, s = math.cos(yaw_back[i]), math.sin(yaw_back[i])
-            x, y = c * x - s * y, s * x + c * y
-        vec[i, 0], vec[i, 1], vec[i, 2] = x, y, z
+        vec[i, 0], vec[i, 1], vec[i, 2] = c * x - s * y, s * x + c * y, z
+        c, s = c * cd + s * sd, s * cd - c * sd  # one more step back: angle -= yaw_step
     return vec
 
 
