@@ -9,7 +9,7 @@ Factors (levels around the nominal rover; every other factor stays nominal):
 factor              what changes                                nominal    how
 ==================  ==========================================  =========  ================================
 ``friction``        wheel-floor friction, x nominal (mu 1.0)    1          ``RoverDesign.floor_friction``
-``mass``            every rover body's mass and inertia, x      1          compiled model, ``mj_setConst``
+``mass``            every rover body's mass and inertia, x      1          ``RoverDesign.mass_scale``
 ``torque``          motor torque limit, x nominal (1.5 N m)     1          ``RoverDesign.motor_torque_limit_nm``
                                                                            (actuator range and the PI clip)
 ``range_noise_mm``  LiDAR Gaussian range noise, mm              20         ``LidarNoise.range_std_m``
@@ -148,29 +148,16 @@ def loop_config(settings: dict, args):
 
 
 def make_world(config, settings: dict):
-    """The TwinWorld of `config` with the point's rover: friction and torque in the design, mass in the model."""
-    import mujoco
-
+    """The TwinWorld of `config` with the point's rover: friction, torque limit and mass scale in its design."""
     from twin.world.rover_model import RoverDesign
-    from twin.world.scene import ROVER_PREFIX
     from twin.world.twin_world import TwinWorld
 
     base = RoverDesign()
     design = replace(base, floor_friction=base.floor_friction * settings["friction"],
-                     motor_torque_limit_nm=base.motor_torque_limit_nm * settings["torque"])
+                     motor_torque_limit_nm=base.motor_torque_limit_nm * settings["torque"],
+                     mass_scale=float(settings["mass"]))
     wc = config.world_config()
-    world = TwinWorld(replace(wc, scene=replace(wc.scene, design=design)))
-    scale = float(settings["mass"])
-    if scale != 1.0:
-        # The rover's inertials come from the asset file, not the design: scale the compiled model of
-        # this crowd size (TwinWorld caches it per count, so every reset uses the scaled one).
-        model = world._model_for(int(settings["humans"]))
-        root = model.body(f"{ROVER_PREFIX}chassis").id
-        rover = [b for b in range(model.nbody) if model.body_rootid[b] == model.body_rootid[root] and b != 0]
-        model.body_mass[rover] *= scale
-        model.body_inertia[rover] *= scale
-        mujoco.mj_setConst(model, mujoco.MjData(model))
-    return world
+    return TwinWorld(replace(wc, scene=replace(wc.scene, design=design)))
 
 
 def make_estimator(config, settings: dict):

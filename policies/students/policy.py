@@ -10,7 +10,6 @@ teacher it was not distilled from.
 from __future__ import annotations
 
 import functools
-
 import os
 from pathlib import Path
 from typing import Any

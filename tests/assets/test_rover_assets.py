@@ -161,3 +161,19 @@ def test_rover_alone_compiles(name):
     model = mujoco.MjModel.from_xml_path(str(ASSET_DIR / name))
     assert model.nu == 4 and model.nkey == 1
     assert model.body("chassis").id == 1
+
+
+@pytest.mark.parametrize("wheels", ["rollers", "fast"])
+def test_mass_scale_scales_every_rover_body_and_nothing_else(wheels):
+    from twin.world.rover_model import RoverDesign
+    from twin.world.scene import SceneConfig, compile_scene
+
+    base = compile_scene(SceneConfig(wheels=wheels, num_pedestrians=2))
+    heavy = compile_scene(SceneConfig(wheels=wheels, num_pedestrians=2, design=RoverDesign(mass_scale=1.5)))
+    rover = np.array([base.body(i).name.startswith("rover/") for i in range(base.nbody)])
+    assert rover.sum() > 3
+    np.testing.assert_allclose(heavy.body_mass[rover], 1.5 * base.body_mass[rover], rtol=1e-5)
+    np.testing.assert_allclose(heavy.body_inertia[rover], 1.5 * base.body_inertia[rover], rtol=1e-4)
+    np.testing.assert_array_equal(heavy.body_mass[~rover], base.body_mass[~rover])  # world, pedestrians
+    with pytest.raises(ValueError, match="mass_scale"):
+        RoverDesign(mass_scale=0.0)

@@ -73,6 +73,25 @@ def test_reference_constraints_mark_worse_trials_infeasible(tmp_path):
             assert getattr(res.score, c) <= getattr(res.reference_score, c)
 
 
+@pytest.mark.parametrize("penalty", [0.0, 100.0])
+def test_the_sampler_sees_the_objective_plus_the_penalised_reference_violations(tmp_path, penalty):
+    from dataclasses import replace
+
+    from twin.rover.tuning import objective_value
+
+    config = replace(SHORT, reference_penalty=penalty)
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    tune(config, SLUGGISH, reference=load_gains(GAINS_FILE), trials=3, storage=url, progress=False)
+    for t in optuna.load_study(study_name="wheel_gains", storage=url).trials:
+        c = t.user_attrs["criteria"]
+        objective = objective_value(config, c["tracking_error"], c["overshoot"], c["settling_time_s"],
+                                    c["saturation_fraction"])
+        violation = sum(max(0.0, v) for k, v in t.user_attrs["constraints"].items() if k.endswith("_vs_reference"))
+        assert t.value == pytest.approx(objective + penalty * violation)
+    with pytest.raises(ValueError, match="reference_penalty"):
+        TuningConfig(reference_penalty=-1.0)
+
+
 def test_same_seed_same_study(tmp_path):
     runs = [tune(SHORT, SLUGGISH, trials=3, storage=f"sqlite:///{tmp_path / f'{i}.db'}", progress=False)
             for i in range(2)]

@@ -22,9 +22,11 @@ Objective: ``sum(criterion / scale)`` with the scales of ``TuningConfig`` (what 
 "unit of badness" per criterion). Constraints (feasible when every value is <= 0): overshoot <=
 ``max_overshoot``, saturation <= ``max_saturation``, no physics failure, and, given reference gains
 (``twin tune-gains`` uses the shipped ones), no criterion worse than the reference's. The search
-(Optuna's TPE sampler with constraints, or the GP sampler) starts with the given gains as trial 0; the
-selected gains are the feasible trial of lowest objective, or, when no trial is feasible, the
-lowest objective with ``feasible=False`` in the result.
+(Optuna's TPE sampler with constraints, or the GP sampler) starts with the given gains as trial 0 and
+minimises the objective plus ``reference_penalty`` times the reference violations (an exact penalty
+that leads it into the thin region that beats the reference everywhere); the selected gains are
+the feasible trial of lowest objective, or, when no trial is feasible, the trial of lowest penalised
+objective with ``feasible=False`` in the result.
 """
 
 from __future__ import annotations
@@ -98,6 +100,12 @@ class TuningConfig:
     kp_range: tuple[float, float] = (0.05, 5.0)  # N m s / rad, searched on a log scale
     ki_range: tuple[float, float] = (0.5, 300.0)  # N m / rad, log scale
     kff_range: tuple[float, float] = (0.0, 0.2)  # N m s / rad, linear
+    #: With reference gains, the sampler minimises ``objective + reference_penalty * sum of the positive
+    #: reference violations`` (an exact penalty, in objective units): without it the search settles where
+    #: the objective is lowest even when that region is slightly worse than the reference on one criterion,
+    #: and the region that beats the reference on every criterion is thin. Selection is unchanged: the
+    #: feasible trial of lowest (unpenalised) objective. 0 turns the penalty off.
+    reference_penalty: float = 100.0
     #: Optuna sampler: 'tpe' (cheap proposals) or 'gp' (Gaussian process with constrained expected
     #: improvement: fewer trials, but several CPU seconds per proposal after ~50 trials).
     sampler: str = "tpe"
@@ -107,6 +115,8 @@ class TuningConfig:
                   "figure_eight_yaw_rate_rad_s", "episode_s", "episode_speed_mps", "policy_period_s",
                   "control_step_s", "scale_tracking", "scale_overshoot", "scale_settling_s", "scale_saturation",
                   "max_overshoot", "max_saturation")
+        if not (math.isfinite(self.reference_penalty) and self.reference_penalty >= 0.0):
+            raise ValueError(f"TuningConfig.reference_penalty must be >= 0, got {self.reference_penalty!r}")
         if not (isinstance(self.episode_humans, int) and 0 <= self.episode_humans <= 20):
             raise ValueError(f"TuningConfig.episode_humans must be an int in 0..20, got {self.episode_humans!r}")
         if self.sampler not in ("gp", "tpe"):
@@ -452,7 +462,10 @@ def tune(
         if new_api and config.sampler == "tpe":
             for key, value in grouped.items():
                 trial.set_constraint(key, value)
-        return 1e6 if score.physics_failure is not None else score.objective
+        if score.physics_failure is not None:
+            return 1e6
+        return score.objective + config.reference_penalty * sum(
+            max(0.0, v) for k, v in constraints.items() if k.endswith("_vs_reference"))
 
     remaining = max(0, trials - len(finished))
     run_now = 0

@@ -27,6 +27,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
+import numpy as np
+
 from twin.rover.kinematics import ROLLER_SIGNS, WHEEL_NAMES, WHEEL_X_SIGNS, WHEEL_Y_SIGNS, MecanumGeometry
 from twin.validation import require_positive
 from twin.world.arena import ArenaConfig, arena_xml
@@ -89,6 +91,10 @@ class RoverDesign:
     fast_capsule_tilt_rad: float = 0.06
     #: How far the wheels sink into the floor at rest (soft contacts): the home pose starts there.
     rest_sink_m: float = 0.0009
+    #: Scales every rover body's mass and inertia (and the fast wheels' lumped roller armature) from the
+    #: mesh-derived inertials: a heavier or lighter rover without regenerating the assets (the per-part
+    #: masses above feed ``scripts/make_assets.py``, not the compiled model directly).
+    mass_scale: float = 1.0
 
     def __post_init__(self) -> None:
         positive = (
@@ -96,7 +102,7 @@ class RoverDesign:
             "mast_radius_m", "mast_mass_kg", "lidar_scan_height_m", "lidar_mass_kg", "hub_radius_m",
             "hub_mass_kg", "roller_sphere_radius_m", "rollers_mass_kg", "footprint_radius_m",
             "motor_torque_limit_nm", "motor_speed_limit_rad_s", "motor_armature_kg_m2",
-            "floor_friction", "fast_lateral_friction",
+            "floor_friction", "fast_lateral_friction", "mass_scale",
         )
         require_positive(self, *positive)
         if self.roller_sphere_radius_m >= self.wheel_radius_m:
@@ -148,6 +154,16 @@ def load_inertials(path: Path = INERTIALS_FILE) -> dict:
     return json.loads(path.read_text())
 
 
+def scaled_inertials(inertials: dict, scale: float) -> dict:
+    """`inertials` with every mass, inertia and lumped armature times `scale` (positions unchanged)."""
+    if scale == 1.0:
+        return inertials
+    keys = ("mass", "fullinertia", "diaginertia", "extra_armature")
+    return {name: {k: (np.asarray(v, float) * scale).tolist() if k in keys and isinstance(v, list)
+                   else v * scale if k in keys else v for k, v in entry.items()} if isinstance(entry, dict) else entry
+            for name, entry in inertials.items()}
+
+
 def _fmt(values) -> str:
     return " ".join(f"{v:.6g}" for v in values)
 
@@ -194,7 +210,7 @@ def rover_xml(
         raise ValueError(f"wheels must be one of {WHEEL_MODELS}, got {wheels!r}")
     if num_rollers not in ROLLER_COUNTS:
         raise ValueError(f"num_rollers must be in {ROLLER_COUNTS[0]}..{ROLLER_COUNTS[-1]}, got {num_rollers!r}")
-    inertials = load_inertials() if inertials is None else inertials
+    inertials = scaled_inertials(load_inertials() if inertials is None else inertials, design.mass_scale)
     r = design.wheel_radius_m
     cx, cy, cz = design.chassis_size_m
     wheel_ids = list(WHEEL_NAMES)
