@@ -21,8 +21,9 @@ __all__ = ["Policy", "available_policies", "make_policy", "register"]
 _REGISTRY: dict[str, str] = {
     "straight": "policies.baselines:StraightPolicy",
     "orca": "policies.baselines:OrcaPolicy",
-    "teacher_qsm": "policies.teacher.policy:load_teacher",
-    "teacher_qsm_mix": "policies.teacher.mix:load_teacher_mix",  # crowd-mix teacher (issue 14)
+    "teacher_qsm": "policies.teacher.policy:load_teacher",  # the crowd-mix teacher (issue 14)
+    "teacher_qsm_c5": "policies.teacher.earlier:load_teacher_c5",  # the first teacher (circle 5), teacher_qsm before
+    "teacher_qsm_mix": "policies.teacher.earlier:load_teacher_mix",  # old name of the crowd-mix teacher
     # Students distilled from the teacher (policies/students, issue 10).
     "student_flow": "policies.students.policy:load_student_flow",
     "rectified_flow": "policies.students.policy:load_rectified_flow",

@@ -36,7 +36,7 @@ FORMAT_VERSION = 2
 #: Top-level metadata fields that describe where the weights came from and how they scored; not hashed.
 PROVENANCE_KEYS = frozenset({
     "command", "commands", "git_commit", "training", "selection", "evaluation", "evaluation_wall_clock_minutes",
-    "shipped_as", "wall_clock_minutes", "notes", "upgraded",
+    "shipped_as", "wall_clock_minutes", "notes", "upgraded", "renamed",
 })
 #: Fields the checkpoint format itself writes.
 _FORMAT_KEYS = frozenset({"format_version", "weights_file", "weights_sha256", "weights_bytes", "protected_sha256",
@@ -207,6 +207,33 @@ def upgrade_checkpoint(path: str | os.PathLike) -> Path:
     return meta_path
 
 
+def rename_checkpoint(source: str | os.PathLike, target: str | os.PathLike, *, policy: str, note: str) -> Path:
+    """Move a checkpoint to a new stem under a new policy name; the weights are checked and left byte-identical.
+
+    The JSON keeps everything it had, gains a ``renamed`` record (old stem and name, `note`) and is re-protected
+    for its new ``policy`` and ``weights_file``. The source pair is removed only after the target is written.
+    """
+    weights, meta_path = checkpoint_paths(source)
+    meta = read_metadata(source)
+    _check_weights(weights, meta)
+    new_weights, new_meta_path = checkpoint_paths(target)
+    if new_weights.exists() or new_meta_path.exists():
+        raise CheckpointError(f"refusing to overwrite {new_meta_path.with_suffix('')}: it exists")
+    history = [*meta.get("renamed", []), {"from": meta_path.with_suffix("").name, "policy": meta.get("policy"),
+                                          "note": note}]
+    body = {k: v for k, v in meta.items() if k not in _FORMAT_KEYS}
+    body.update(policy=policy, shipped_as=str(Path("policies/checkpoints") / new_meta_path.with_suffix("").name),
+                renamed=history)
+    out = _finish_metadata(body, new_weights.name, meta["weights_sha256"], meta["weights_bytes"])
+    os.replace(weights, new_weights)
+    tmp = new_meta_path.with_name(new_meta_path.name + ".tmp")
+    tmp.write_text(json.dumps(out, indent=2, sort_keys=False) + "\n")
+    os.replace(tmp, new_meta_path)
+    meta_path.unlink()
+    load_checkpoint(target)
+    return new_meta_path
+
+
 def pack(obj: Any, prefix: str = "") -> tuple[Any, dict[str, torch.Tensor]]:
     """Split nested dicts/lists/tuples of tensors and JSON scalars into (JSON tree, tensors)."""
     tensors: dict[str, torch.Tensor] = {}
@@ -241,13 +268,25 @@ def unpack(tree: Any, tensors: dict[str, torch.Tensor]) -> Any:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m policies.checkpoint upgrade STEM...`` re-saves format 1 metadata; ``verify STEM...`` checks."""
+    """``python -m policies.checkpoint upgrade STEM...`` re-saves format 1 metadata; ``verify STEM...`` checks;
+    ``rename SOURCE TARGET --policy NAME --note TEXT`` moves a checkpoint to a new stem and name."""
     import argparse
 
     parser = argparse.ArgumentParser(prog="python -m policies.checkpoint", description=main.__doc__)
-    parser.add_argument("action", choices=("upgrade", "verify"))
+    parser.add_argument("action", choices=("upgrade", "verify", "rename"))
     parser.add_argument("stems", nargs="+")
+    parser.add_argument("--policy", help="rename: the checkpoint's new policy name")
+    parser.add_argument("--note", default="", help="rename: why (kept in the JSON's renamed record)")
     args = parser.parse_args(argv)
+    if args.action == "rename":
+        if len(args.stems) != 2 or not args.policy:
+            parser.error("rename takes SOURCE TARGET and --policy NAME")
+        try:
+            print(f"renamed to {rename_checkpoint(*args.stems, policy=args.policy, note=args.note)}")
+        except CheckpointError as err:
+            print(f"error: {err}")
+            return 2
+        return 0
     for stem in args.stems:
         try:
             if args.action == "upgrade":

@@ -195,11 +195,28 @@ def test_format_1_is_refused_with_the_upgrade_command_which_keeps_the_weights(tm
     assert meta["weights_sha256"] == hashlib.sha256(weights).hexdigest() and meta["format_version"] == 2
 
 
-def test_the_shipped_teacher_is_format_2_with_its_original_weights():
+def test_shipped_teachers_are_format_2_with_their_original_weights():
     from policies.checkpoint import read_metadata
+    from policies.teacher.earlier import C5_CHECKPOINT
     from policies.teacher.policy import DEFAULT_CHECKPOINT
 
-    meta = read_metadata(DEFAULT_CHECKPOINT)
-    assert meta["format_version"] == 2
-    assert meta["weights_sha256"] == "032a8435f66dc474a304109b74a761fdbb51024aa0b8ac435a814e1b1bf0680f"
-    assert set(meta["protected_sha256"]) == {"policy", "teacher_config", "normalisation"}
+    c5, mix = read_metadata(C5_CHECKPOINT), read_metadata(DEFAULT_CHECKPOINT)
+    assert c5["format_version"] == mix["format_version"] == 2
+    assert c5["weights_sha256"] == "032a8435f66dc474a304109b74a761fdbb51024aa0b8ac435a814e1b1bf0680f"
+    assert mix["weights_sha256"] == "b082d4bc1774cb92c66ff93780ad40fd7d6511ddeb70bce6f6cb9ca7a152159f"
+    assert set(c5["protected_sha256"]) == {"policy", "teacher_config", "normalisation"}
+
+
+def test_rename_moves_a_checkpoint_with_identical_weights_and_refuses_to_overwrite(tmp_path):
+    from policies.checkpoint import rename_checkpoint
+
+    stem = save_checkpoint(tmp_path / "a", {"w": torch.arange(4.0)}, {"policy": "a", "command": "x"})
+    weights = (tmp_path / "a.safetensors").read_bytes()
+    save_checkpoint(tmp_path / "c", {"w": torch.zeros(1)}, {"policy": "c"})
+    with pytest.raises(CheckpointError, match="overwrite"):
+        rename_checkpoint(stem, tmp_path / "c", policy="b", note="n")
+    rename_checkpoint(tmp_path / "a", tmp_path / "b", policy="b", note="why")
+    assert not (tmp_path / "a.json").exists() and not (tmp_path / "a.safetensors").exists()
+    tensors, meta = load_checkpoint(tmp_path / "b")
+    assert (tmp_path / "b.safetensors").read_bytes() == weights and meta["policy"] == "b"
+    assert meta["renamed"] == [{"from": "a", "policy": "a", "note": "why"}] and meta["command"] == "x"
