@@ -223,7 +223,8 @@ def run(args, teacher_meta: dict) -> int:
     print(f"prior held-out NLL (nats): {nll}; using {best}")
     prior_model = load_final(f"prior_{best}")
     choice = {"prior_covariance": best, "prior_val_nll": nll}
-    ship(ship_dir, "bc_gaussian", run_dir / f"prior_{best}" / "final", choice)
+    if wants("prior_full") or wants("prior_diag"):  # an --only run of other stages leaves the shipped prior alone
+        ship(ship_dir, "bc_gaussian", run_dir / f"prior_{best}" / "final", choice)
 
     # ------------------------------------------------------------------------------- 3. paired labels
     paired_path = run_dir / "paired.npz"

@@ -76,18 +76,23 @@ def load(label: str):
 
 
 def episodes_of(label: str, kind: str, n: int, vis: str, episodes: int, seed: int, cache_dir: Path) -> list[dict]:
-    """Per-episode outcomes of one policy on one cell (cached; a cached run with more episodes is reused)."""
+    """Per-episode outcomes of one policy on one cell (cached; a cached run with more episodes is reused).
+
+    The cache file is named by the policy's weights (the first 12 hex digits of their SHA-256), so
+    re-trained weights never reuse another policy's episodes.
+    """
     from twin.crowd.kinematic import WorldConfig
     from twin.crowd.scenarios import ScenarioConfig
     from twin.eval.runner import evaluate
 
-    path = cache_dir / f"{label}_{kind}{n}_{vis}_seed{seed}.csv"
+    policy = load(label)
+    weights = getattr(policy, "metadata", {}).get("weights_sha256", "analytic")[:12]
+    path = cache_dir / f"{label}_{weights}_{kind}{n}_{vis}_seed{seed}.csv"
     if path.is_file():
         with open(path) as f:
             rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
         if len(rows) >= episodes:
             return rows[:episodes]
-    policy = load(label)
     cfg = WorldConfig(scenario=ScenarioConfig(kind=kind, num_humans=n), visibility=vis)
     t0 = time.perf_counter()
     res = evaluate(policy, cfg, episodes=episodes, seed=seed, progress=False)
