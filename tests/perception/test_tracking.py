@@ -85,9 +85,17 @@ def test_coasting_through_a_short_occlusion_keeps_the_identity():
     hide = lambda t: np.array([1.0 <= t < 1.6])  # noqa: E731
     _, log = run(lambda t: start + vel * t, 3.0, hide=hide)
     ids = [assigned_ids(tr, tru)[0] for tr, tru in log[30:]]
-    assert None not in ids and len(set(ids)) == 1
-    hidden = log[round(1.5 / DT) - 1][0]
-    assert hidden.coast_s[0] == pytest.approx(1.5 - 0.975, abs=1e-9)  # last seen at 0.975 s
+    shown = [i for i in ids if i is not None]
+    assert len(set(shown)) == 1
+    # Reported while coasting up to report_coast_s (0.5 s), then kept but not reported until it is seen again.
+    last_seen = 0.975
+    for (tracks, _), i in zip(log[30:], ids, strict=True):
+        t = tracks.stamp
+        hidden_long = 1.0 <= t < 1.6 and t - last_seen > TrackerConfig().report_coast_s + 1e-9
+        assert (i is None) == hidden_long, t
+    hidden = log[round(1.4 / DT) - 1][0]
+    assert hidden.coast_s[0] == pytest.approx(1.4 - last_seen, abs=1e-9)
+    assert ids[-1] == shown[0]
 
 
 def test_birth_confirmation_and_deletion():
@@ -142,7 +150,7 @@ def test_partial_detections_move_the_track_less():
             tracker.update(detections([[3.0, 0.0]]), pose, k * DT)
         tracks = tracker.update(detections([[3.0, 0.08]], partial=np.array([partial])), pose, 40 * DT)
         moved.append(abs(tracks.pos_world[0, 1]))
-    assert moved[0] > 0.01 and moved[1] < 0.1 * moved[0]
+    assert moved[0] > 0.01 and moved[1] < 0.3 * moved[0]
 
 
 def test_duplicate_tracks_merge_into_the_older():
@@ -172,3 +180,50 @@ def test_a_person_hidden_longer_than_the_coast_gets_its_id_back_nearby():
         ids[window] = (before, after)
     assert ids[0.0][0] != ids[0.0][1]  # without re-identification: a new track
     assert ids[3.0][0] == ids[3.0][1]
+
+
+def scan_and_detect(centres, stamp):
+    from tests.perception.conftest import circle_scan
+    from twin.perception.detection import detect
+
+    scan = circle_scan(centres, std=0.01, seed=int(stamp * 1000), stamp=stamp)
+    return scan, detect(scan)
+
+
+def test_a_person_hidden_behind_another_for_4_s_keeps_its_id():
+    """Detections from synthetic scans: a static person at 1 m hides one walking at 0.6 m/s 5 m away for over 4 s;
+    the scan cannot disprove the hidden track, and where its last state predicts it (not where it was lost,
+    1.3 m short of where it reappears) gives the id back."""
+    occluder = np.array([1.0, 0.0])
+    tracker = Tracker()
+    pose = np.zeros(3)
+    ids_seen, unseen, longest_gap = [], 0.0, 0.0
+    for k in range(1, round(10.0 / DT) + 1):
+        t = k * DT
+        walker = np.array([5.0, -3.0 + 0.6 * t])
+        scan, dets = scan_and_detect([occluder, walker], t)
+        tracks = tracker.update(dets, pose, t, scan)
+        conf = np.flatnonzero(tracks.confirmed)
+        d = np.linalg.norm(tracks.pos_world[conf] - walker, axis=1) if conf.size else np.zeros(0)
+        if d.size and d.min() < 0.5:
+            ids_seen.append(int(tracks.ids[conf][np.argmin(d)]))
+        walker_detected = bool(np.any(np.linalg.norm(dets.pos_robot - walker, axis=1) < 0.3))
+        unseen = unseen + DT if not walker_detected else 0.0
+        longest_gap = max(longest_gap, unseen)
+    assert longest_gap > 4.0  # it really was hidden for longer than max_coast_s
+    assert len(ids_seen) > 200 and len(set(ids_seen)) == 1
+
+
+def test_a_coasting_track_does_not_merge_away_a_seen_neighbour():
+    """Track A's person vanishes; its constant-velocity guess drifts onto B, who is seen: B keeps its id."""
+    tracker = Tracker(TrackerConfig(max_coast_s=3.0))
+    pose = np.zeros(3)
+    for k in range(40):  # A walks toward B's place at 1 m/s, B stands still
+        t = k * DT
+        tracks = tracker.update(detections([[3.0, -1.0 + t], [3.0, 0.5]]), pose, t)
+    ids = {tuple(np.round(p, 1)): int(i) for p, i in zip(tracks.pos_world, tracks.ids, strict=True)}
+    b_id = ids[(3.0, 0.5)]
+    for k in range(40, 80):  # A is gone; its guess passes over B
+        tracks = tracker.update(detections([[3.0, 0.5]]), pose, k * DT)
+        near_b = np.linalg.norm(tracks.pos_world - [3.0, 0.5], axis=1) < 0.1
+        assert b_id in tracks.ids[near_b].tolist()

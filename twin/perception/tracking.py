@@ -3,7 +3,7 @@
 API::
 
     tracker = Tracker(TrackerConfig())
-    tracks = tracker.update(detections, robot_pose_world, time_s)   # twin.contracts.Tracks
+    tracks = tracker.update(detections, robot_pose_world, time_s, scan)   # twin.contracts.Tracks
     tracker.reset()
 
 ``robot_pose_world`` is the robot's own pose estimate (odometry, (x, y, yaw)); detections (robot
@@ -13,10 +13,13 @@ then:
 
 * *Gating*: a detection may feed a track only when its Mahalanobis distance under the predicted
   innovation covariance is below ``gate_chi2`` (2 degrees of freedom) and it lies within
-  ``gate_m``.
-* *Assignment*: ``scipy.optimize.linear_sum_assignment`` on the squared Mahalanobis distances,
-  gated pairs excluded; confirmed tracks are served first (a tentative track cannot steal a
-  confirmed track's detection).
+  ``gate_m`` (0.4 m: people in a dense crowd walk 0.6-0.8 m apart, and a wider gate lets a track
+  whose person is hidden jump to the neighbour; on 16 development episodes of 20 pedestrians
+  going from 1 m to 0.5 m halved the identity switches and cut the velocity error by a third).
+* *Assignment*: ``scipy.optimize.linear_sum_assignment`` on the negative log-likelihoods
+  (squared Mahalanobis distance plus ``log det S``, so a coasting track with a wide covariance
+  does not win a detection just because its gate is wide); gated pairs excluded; confirmed
+  tracks are served first (a tentative track cannot steal a confirmed track's detection).
 * *Birth*: a detection left over starts a tentative track at its position with zero velocity and
   ``init_vel_std_m_s`` of velocity uncertainty.
 * *Confirmation*: after ``confirm_hits`` matched scans. A tentative track that misses a scan dies.
@@ -25,16 +28,25 @@ then:
   sooner when the scan (passed to ``update``) shows its place empty: ``max_seen_empty_scans``
   scans in a row whose beams at its bearing reach past its predicted centre (negative evidence; a
   person hidden behind another, or outside the field of view, is not disproved and keeps coasting).
-* *Duplicates*: of two tracks closer than ``merge_dist_m`` the younger is removed.
-* *Re-identification*: a track confirmed within ``relink_window_s`` of losing a confirmed track, and
-  within ``relink_dist_m`` of where that track was lost, takes its id (a person hidden for longer
-  than the coast keeps the identity if it reappears near where it was lost; on 8 episodes of 20
-  pedestrians this removed 4% of the identity switches).
+* *Reporting*: ``update`` returns the tentative tracks and the confirmed tracks that had a
+  detection within the last ``report_coast_s`` (0.5 s). A confirmed track coasting for longer
+  stays inside the tracker, so a detection in its gate (or re-identification) gives the person
+  its id back, but it is not reported: after half a second unseen in a crowd its constant-velocity
+  guess is more often wrong than right (its velocity error is 0.3 m/s at 20 pedestrians), so the
+  NavState leaves that person out, as it leaves out a person never seen.
+* *Duplicates*: of two tracks closer than ``merge_dist_m`` the younger is removed, except that a
+  coasting confirmed track and a matched confirmed track never merge (a hidden person's guess has
+  drifted onto a neighbour who is seen: two people).
+* *Re-identification*: a track confirmed within ``relink_window_s`` of losing a confirmed track
+  takes its id when it lies within ``relink_dist_m`` of where that track was lost, or within
+  ``relink_max_m`` and the ``relink_chi2`` gate of where that track's last state predicts it now
+  (constant velocity, its covariance grown by the process noise).
 
 Filter: state (x, y, vx, vy); white-acceleration process noise of spectral density
 ``accel_std_m_s2 ** 2`` (the pedestrians' velocities change every 0.25 s, by up to 1 m/s);
-measurement noise ``meas_std_m`` per axis (``partial_meas_std_m`` for a partial silhouette).
-Everything is batched over tracks in numpy.
+measurement noise ``meas_std_m`` per axis (``partial_meas_std_m`` for a partial silhouette; their
+centres are off by 0.02-0.05 m RMS, so 0.1 m, not the 0.3 m used before, which let a partial
+detection feed any track within a metre). The per-track arithmetic is compiled with numba.
 """
 
 from __future__ import annotations
@@ -46,7 +58,7 @@ from numba import njit
 from scipy.optimize import linear_sum_assignment
 
 from twin.contracts import Detections, LaserScan, Tracks
-from twin.validation import require_int, require_positive
+from twin.validation import require_int, require_non_negative, require_positive
 
 _BIG = 1e9
 
@@ -58,31 +70,40 @@ class TrackerConfig:
     accel_std_m_s2: float = 0.5
     meas_std_m: float = 0.04
     #: Measurement noise of a partial silhouette (``Detections.partial``): its centre slides with the occluder.
-    partial_meas_std_m: float = 0.3
+    partial_meas_std_m: float = 0.1
     init_vel_std_m_s: float = 1.0
     gate_chi2: float = 13.8  # 99.9% of a 2-dof chi-square
-    gate_m: float = 1.0
+    gate_m: float = 0.4
     confirm_hits: int = 3
     #: Longest coast of a confirmed track that the scan cannot disprove (occluded, out of view).
     max_coast_s: float = 2.0
     #: Scans in a row in which the beams at a coasting track's bearing pass behind its predicted
     #: position (the place is visibly empty) before the track is dropped.
     max_seen_empty_scans: int = 3
+    #: A confirmed track is reported while its last detection is at most this old (it lives on,
+    #: unreported, until ``max_coast_s`` or negative evidence ends it).
+    report_coast_s: float = 0.5
     #: Re-identification: a newly confirmed track takes the id of a confirmed track lost in the last
-    #: ``relink_window_s`` whose loss position is within ``relink_dist_m`` (0: off).
+    #: ``relink_window_s`` whose loss position is within ``relink_dist_m``, or whose predicted
+    #: position is within ``relink_max_m`` and the ``relink_chi2`` gate (0 s: off).
     relink_window_s: float = 3.0
     relink_dist_m: float = 1.0
+    relink_max_m: float = 1.5
+    relink_chi2: float = 13.8
     merge_dist_m: float = 0.3
 
     def __post_init__(self) -> None:
         require_positive(self, "accel_std_m_s2", "meas_std_m", "partial_meas_std_m", "init_vel_std_m_s",
-                         "gate_chi2", "gate_m", "max_coast_s", "merge_dist_m")
+                         "gate_chi2", "gate_m", "max_coast_s", "merge_dist_m", "relink_chi2")
+        require_non_negative(self, "report_coast_s", "relink_window_s", "relink_dist_m", "relink_max_m")
         require_int(self, "confirm_hits", minimum=1)
         require_int(self, "max_seen_empty_scans", minimum=1)
 
 
 class Tracker:
     """Tracks of one robot's perception (see the module docstring)."""
+
+    _FIELDS = ("_x", "_p", "_ids", "_hits", "_born", "_last_hit", "_empty", "_confirmed")
 
     def __init__(self, config: TrackerConfig = TrackerConfig()):
         self.config = config
@@ -99,56 +120,53 @@ class Tracker:
         self._confirmed = np.zeros(0, bool)
         self._time: float | None = None
         self._next_id = 0
-        self._lost: list[tuple[int, np.ndarray, float]] = []  # (id, state at loss, time of loss)
-
-    # -- filter -----------------------------------------------------------------------------------------
-
-    def _predict(self, dt: float) -> None:
-        if dt > 0.0 and len(self._x):
-            _predict_kernel(self._x, self._p, dt, self.config.accel_std_m_s2 ** 2)
+        self._lost: list[tuple[int, np.ndarray, np.ndarray, float]] = []  # (id, state, covariance, time of loss)
 
     # -- update -----------------------------------------------------------------------------------------
 
     def update(self, detections: Detections, robot_pose_world: np.ndarray, time_s: float,
                scan: LaserScan | None = None) -> Tracks:
-        """Fold one scan's detections in; return all live tracks (see the module docstring).
+        """Fold one scan's detections in; return the reported tracks (see the module docstring).
 
         With `scan` (the scan the detections came from), a coasting track whose place the scan
         sees through is dropped after ``max_seen_empty_scans``; without it, only ``max_coast_s`` applies.
         """
         cfg = self.config
         time_s = float(time_s)
-        if self._time is not None:
-            self._predict(time_s - self._time)
+        n_tracks = len(self._x)
+        if self._time is not None and time_s > self._time and n_tracks:
+            _predict_kernel(self._x, self._p, time_s - self._time, cfg.accel_std_m_s2 ** 2)
         self._time = time_s
         x0, y0, yaw = (float(v) for v in robot_pose_world)
         c, s = np.cos(yaw), np.sin(yaw)
         det_r = detections.pos_robot
-        z = np.empty_like(det_r)
+        n_det = len(det_r)
+        z = np.empty((n_det, 2))
         z[:, 0] = x0 + c * det_r[:, 0] - s * det_r[:, 1]
         z[:, 1] = y0 + s * det_r[:, 0] + c * det_r[:, 1]
 
-        n_tracks, n_det = len(self._x), len(z)
         matched_det = np.zeros(n_det, bool)
         matched_trk = np.zeros(n_tracks, bool)
         if n_tracks and n_det:
-            meas_var = np.where(detections.partial, cfg.partial_meas_std_m, cfg.meas_std_m) ** 2
+            meas_var = np.where(detections.partial, cfg.partial_meas_std_m ** 2, cfg.meas_std_m ** 2)
             cost, s_inv = _gate_kernel(self._x, self._p, z, meas_var, cfg.gate_chi2, cfg.gate_m ** 2, _BIG)
             rows_all, cols_all = [], []
-            for group in (self._confirmed, ~self._confirmed):
-                trk = np.flatnonzero(group)
-                det = np.flatnonzero(~matched_det)
-                if trk.size == 0 or det.size == 0:
+            conf = self._confirmed
+            for trk in (np.flatnonzero(conf), np.flatnonzero(~conf)):
+                if trk.size == 0:
                     continue
+                det = np.flatnonzero(~matched_det) if rows_all else np.arange(n_det)
+                if det.size == 0:
+                    break
                 sub = cost[np.ix_(trk, det)]
                 r, cidx = linear_sum_assignment(sub)
                 good = sub[r, cidx] < _BIG
                 rows_all.append(trk[r[good]])
                 cols_all.append(det[cidx[good]])
                 matched_det[det[cidx[good]]] = True
-            if rows_all:
-                rows = np.concatenate(rows_all)
-                cols = np.concatenate(cols_all)
+            rows = np.concatenate(rows_all) if len(rows_all) > 1 else rows_all[0]
+            if rows.size:
+                cols = np.concatenate(cols_all) if len(cols_all) > 1 else cols_all[0]
                 matched_trk[rows] = True
                 _correct_kernel(self._x, self._p, rows, cols, z, s_inv)
                 self._hits[rows] += 1
@@ -156,52 +174,62 @@ class Tracker:
         # Track life: confirm, drop tentative misses, stale coasts and visibly empty places.
         newly_confirmed = ~self._confirmed & (self._hits >= cfg.confirm_hits)
         self._confirmed |= newly_confirmed
-        if cfg.relink_window_s > 0.0:
-            self._relink(np.flatnonzero(newly_confirmed), time_s)
-        self._empty[matched_trk] = 0
-        if scan is not None:
-            coasting = np.flatnonzero(~matched_trk & self._confirmed)
-            if coasting.size:
-                empty = self._seen_through(scan, coasting, x0, y0, c, s)
-                self._empty[coasting] = np.where(empty, self._empty[coasting] + 1, 0)
+        coasting = ~matched_trk & self._confirmed
+        if scan is not None and coasting.any():
+            _count_empty_kernel(self._x, self._empty, coasting, x0, y0, c, s,
+                                np.ascontiguousarray(scan.ranges, np.float32), float(scan.angle_min),
+                                float(scan.angle_increment))
+        self._empty[~coasting] = 0
         alive = np.where(self._confirmed, time_s - self._last_hit <= cfg.max_coast_s, matched_trk)
         alive &= self._empty < cfg.max_seen_empty_scans
         if cfg.relink_window_s > 0.0:
-            for i in np.flatnonzero(self._confirmed & ~alive):
-                self._lost.append((int(self._ids[i]), self._x[i].copy(), time_s))
-            self._lost = [e for e in self._lost if time_s - e[2] <= cfg.relink_window_s]
-        self._keep(alive)
-        self._birth(z[~matched_det], time_s)
-        self._merge()
+            dead = self._confirmed & ~alive
+            for i in np.flatnonzero(dead):
+                self._lost.append((int(self._ids[i]), self._x[i].copy(), self._p[i].copy(), time_s))
+            if self._lost:
+                self._lost = [e for e in self._lost if time_s - e[3] <= cfg.relink_window_s]
+                if newly_confirmed.any():
+                    self._relink(np.flatnonzero(newly_confirmed & alive), time_s)
+        if not alive.all():
+            self._keep(alive)
+            matched_trk = matched_trk[alive]
+        if n_det > matched_det.sum():
+            self._birth(z[~matched_det], time_s)
+            matched_trk = np.concatenate([matched_trk, np.ones(len(self._x) - len(matched_trk), bool)])
+        if len(self._x) > 1:
+            self._merge(matched_trk)
         return self.tracks()
 
-    def _seen_through(self, scan: LaserScan, rows: np.ndarray, x0: float, y0: float, c: float, s: float
-                      ) -> np.ndarray:
-        """For tracks `rows`: do the three beams nearest their bearing all reach past their centre?
-
-        A person there would stop them about one radius short of it; a dropped beam (nan) is no evidence.
-        """
-        return _seen_through_kernel(self._x, rows, x0, y0, c, s, np.ascontiguousarray(scan.ranges, np.float32),
-                                    float(scan.angle_min), float(scan.angle_increment))
-
     def _relink(self, rows: np.ndarray, time_s: float) -> None:
-        """Give newly confirmed tracks the id of the nearest recently lost track within relink_dist_m."""
+        """Give newly confirmed tracks the id of the recently lost track that explains them best (nearest)."""
+        cfg = self.config
+        q = cfg.accel_std_m_s2 ** 2
         for i in rows:
             if not self._lost:
                 return
-            d = [np.hypot(*(self._x[i, 0:2] - e[1][0:2])) for e in self._lost]
-            k = int(np.argmin(d))
-            if d[k] <= self.config.relink_dist_m:
-                self._ids[i] = self._lost.pop(k)[0]
+            p = self._x[i, 0:2]
+            best, best_d = -1, np.inf
+            for k, (_, x, cov, t_loss) in enumerate(self._lost):
+                d = np.hypot(p[0] - x[0], p[1] - x[1])
+                if d <= cfg.relink_dist_m and d < best_d:
+                    best, best_d = k, d
+                dt = time_s - t_loss
+                e = p - (x[0:2] + dt * x[2:4])
+                dq = np.hypot(e[0], e[1])
+                if dq <= cfg.relink_max_m and dq < best_d:
+                    pp = (cov[0:2, 0:2] + dt * (cov[0:2, 2:4] + cov[2:4, 0:2]) + dt * dt * cov[2:4, 2:4]
+                          + np.eye(2) * (q * dt ** 3 / 3.0 + cfg.meas_std_m ** 2))
+                    if e @ np.linalg.solve(pp, e) <= cfg.relink_chi2:
+                        best, best_d = k, dq
+            if best >= 0:
+                self._ids[i] = self._lost.pop(best)[0]
 
     def _keep(self, mask: np.ndarray) -> None:
-        for name in ("_x", "_p", "_ids", "_hits", "_born", "_last_hit", "_confirmed", "_empty"):
+        for name in self._FIELDS:
             setattr(self, name, getattr(self, name)[mask])
 
     def _birth(self, z: np.ndarray, time_s: float) -> None:
         k = len(z)
-        if k == 0:
-            return
         cfg = self.config
         x = np.zeros((k, 4))
         x[:, 0:2] = z
@@ -217,24 +245,27 @@ class Tracker:
         self._born = np.concatenate([self._born, np.full(k, time_s)])
         self._last_hit = np.concatenate([self._last_hit, np.full(k, time_s)])
         self._empty = np.concatenate([self._empty, np.zeros(k, np.int64)])
-        self._confirmed = np.concatenate([self._confirmed, np.full(k, self.config.confirm_hits <= 1)])
+        self._confirmed = np.concatenate([self._confirmed, np.full(k, cfg.confirm_hits <= 1)])
 
-    def _merge(self) -> None:
-        if len(self._x) < 2:
-            return
+    def _merge(self, matched: np.ndarray) -> None:
         # Older (then confirmed) tracks win: visit in order of seniority.
         order = np.lexsort((self._ids, ~self._confirmed))
-        drop = _merge_kernel(self._x, order, self.config.merge_dist_m ** 2)
+        drop = _merge_kernel(self._x, order, self.config.merge_dist_m ** 2, matched, self._confirmed)
         if drop.any():
             self._keep(~drop)
 
     def tracks(self) -> Tracks:
-        """All live tracks now (copies)."""
+        """The reported tracks now (copies): tentative ones, and confirmed ones seen within ``report_coast_s``."""
         t = 0.0 if self._time is None else self._time
-        return Tracks(
-            stamp=t, ids=self._ids.copy(), pos_world=self._x[:, 0:2].copy(), vel_world=self._x[:, 2:4].copy(),
-            cov=self._p.copy(), confirmed=self._confirmed.copy(), age_s=t - self._born, coast_s=t - self._last_hit,
-        )
+        coast = t - self._last_hit
+        shown = ~self._confirmed | (coast <= self.config.report_coast_s)
+        if shown.all():
+            return Tracks(stamp=t, ids=self._ids.copy(), pos_world=self._x[:, 0:2].copy(),
+                          vel_world=self._x[:, 2:4].copy(), cov=self._p.copy(), confirmed=self._confirmed.copy(),
+                          age_s=t - self._born, coast_s=coast)
+        return Tracks(stamp=t, ids=self._ids[shown], pos_world=self._x[shown, 0:2], vel_world=self._x[shown, 2:4],
+                      cov=self._p[shown], confirmed=self._confirmed[shown], age_s=t - self._born[shown],
+                      coast_s=coast[shown])
 
 
 # -- compiled kernels (numba, cache=True): the per-track arithmetic, without numpy's per-call overhead ----------
@@ -262,12 +293,16 @@ def _predict_kernel(x, p, dt, q):
 
 @njit(cache=True)
 def _gate_kernel(x, p, z, meas_var, gate_chi2, gate_m2, big):
-    """Squared Mahalanobis costs (T, D) with gated pairs at `big`, and the (T, D, 2, 2) inverses of S."""
+    """Costs (T, D): squared Mahalanobis distance + log det S, gated pairs at `big`; and the (T, D, 2, 2) S^-1."""
     nt, nd = x.shape[0], z.shape[0]
     cost = np.empty((nt, nd))
     s_inv = np.empty((nt, nd, 2, 2))
     for t in range(nt):
         for d in range(nd):
+            ex, ey = z[d, 0] - x[t, 0], z[d, 1] - x[t, 1]
+            if ex * ex + ey * ey >= gate_m2:
+                cost[t, d] = big
+                continue
             a = p[t, 0, 0] + meas_var[d]
             c = p[t, 1, 1] + meas_var[d]
             b = p[t, 0, 1]
@@ -277,9 +312,8 @@ def _gate_kernel(x, p, z, meas_var, gate_chi2, gate_m2, big):
             s_inv[t, d, 1, 1] = i11
             s_inv[t, d, 0, 1] = i01
             s_inv[t, d, 1, 0] = i01
-            ex, ey = z[d, 0] - x[t, 0], z[d, 1] - x[t, 1]
             d2 = ex * (i00 * ex + i01 * ey) + ey * (i01 * ex + i11 * ey)
-            cost[t, d] = d2 if (d2 < gate_chi2 and ex * ex + ey * ey < gate_m2) else big
+            cost[t, d] = d2 + np.log(det) if d2 < gate_chi2 else big
     return cost, s_inv
 
 
@@ -305,8 +339,9 @@ def _correct_kernel(x, p, rows, cols, z, s_inv):
 
 
 @njit(cache=True)
-def _merge_kernel(x, order, merge2):
-    """Drop mask: visiting tracks by seniority, each kept track removes the younger ones within the distance."""
+def _merge_kernel(x, order, merge2, matched, confirmed):
+    """Drop mask: visiting tracks by seniority, each kept track removes the younger ones within the distance;
+    a confirmed track matched now and a confirmed one coasting are never merged (two people, one hidden)."""
     n = x.shape[0]
     drop = np.zeros(n, np.bool_)
     for a in range(n):
@@ -315,28 +350,30 @@ def _merge_kernel(x, order, merge2):
             continue
         for b in range(a + 1, n):
             j = order[b]
-            if not drop[j]:
-                dx, dy = x[i, 0] - x[j, 0], x[i, 1] - x[j, 1]
-                if dx * dx + dy * dy < merge2:
-                    drop[j] = True
+            if drop[j] or (confirmed[i] and confirmed[j] and matched[i] != matched[j]):
+                continue
+            dx, dy = x[i, 0] - x[j, 0], x[i, 1] - x[j, 1]
+            if dx * dx + dy * dy < merge2:
+                drop[j] = True
     return drop
 
 
 @njit(cache=True)
-def _seen_through_kernel(x, rows, x0, y0, c, s, ranges, angle_min, inc):
+def _count_empty_kernel(x, empty, coasting, x0, y0, c, s, ranges, angle_min, inc):
+    """For coasting tracks: count a scan in which the three beams nearest their bearing all reach past their
+    centre (a person there would stop them about one radius short of it; a dropped beam, nan, is no evidence),
+    and reset the count otherwise."""
     n = ranges.shape[0]
-    out = np.zeros(rows.shape[0], np.bool_)
-    for k in range(rows.shape[0]):
-        dx, dy = x[rows[k], 0] - x0, x[rows[k], 1] - y0
+    for k in range(x.shape[0]):
+        if not coasting[k]:
+            continue
+        dx, dy = x[k, 0] - x0, x[k, 1] - y0
         xr, yr = c * dx + s * dy, -s * dx + c * dy
         dist = np.hypot(xr, yr)
         i = int(np.rint((np.arctan2(yr, xr) - angle_min) / inc))
-        if i < 1 or i > n - 2:
-            continue
-        through = True
-        for j in range(i - 1, i + 2):
-            r = ranges[j]
-            if not (r > dist):  # nan (a dropped beam) is no evidence
-                through = False
-        out[k] = through
-    return out
+        through = 1 <= i <= n - 2
+        if through:
+            for j in range(i - 1, i + 2):
+                if not (ranges[j] > dist):
+                    through = False
+        empty[k] = empty[k] + 1 if through else 0
