@@ -87,7 +87,7 @@ class NumpyStudent:
         any_human = mask.any(axis=1, keepdims=True)
         score = np.where(mask, score, -np.inf)
         score = np.where(any_human, score, 0.0)
-        score = np.exp(score - score.max(axis=1, keepdims=True))
+        score = np.exp(score - score.max(axis=1, keepdims=True, initial=-np.inf))  # initial: zero humans
         weight = score / score.sum(axis=1, keepdims=True) * mask
         feat = np.maximum(e @ self.feature[0] + self.feature[1], 0.0)
         pooled = (weight[..., None] * feat).sum(axis=1)

@@ -238,6 +238,12 @@ def test_numpy_runtime_matches_torch(kind, covariance, rng):
     empty = random_state(3, 4, rng, masked=1.1)  # no humans at all
     noise = rng.standard_normal(torch_policy.noise_shape(3))
     np.testing.assert_allclose(numpy_policy.act(empty, noise=noise), torch_policy.act(empty, noise=noise), atol=1e-5)
+    # No human slot at all (the perception estimate when no track is confirmed): an (B, 0, 7) array.
+    import dataclasses
+
+    none = dataclasses.replace(empty, human_pos=empty.human_pos[:, :0], human_vel=empty.human_vel[:, :0],
+                               human_radius=empty.human_radius[:, :0], human_mask=empty.human_mask[:, :0])
+    np.testing.assert_allclose(numpy_policy.act(none, noise=noise), torch_policy.act(none, noise=noise), atol=1e-5)
 
 
 def test_distill_script_refuses_bad_input_before_work(tmp_path):
