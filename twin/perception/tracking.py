@@ -53,6 +53,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
 from numba import njit
 from scipy.optimize import linear_sum_assignment
@@ -61,6 +63,7 @@ from twin.contracts import Detections, LaserScan, Tracks
 from twin.validation import require_int, require_non_negative, require_positive
 
 _BIG = 1e9
+_NO_RANGES = np.zeros(0, np.float32)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -103,7 +106,7 @@ class TrackerConfig:
 class Tracker:
     """Tracks of one robot's perception (see the module docstring)."""
 
-    _FIELDS = ("_x", "_p", "_ids", "_hits", "_born", "_last_hit", "_empty", "_confirmed")
+    _FIELDS = ("_x", "_p", "_ids", "_hits", "_born", "_last_hit", "_empty", "_confirmed", "_pair")
 
     def __init__(self, config: TrackerConfig = TrackerConfig()):
         self.config = config
@@ -118,6 +121,7 @@ class Tracker:
         self._last_hit = np.zeros(0)
         self._empty = np.zeros(0, np.int64)
         self._confirmed = np.zeros(0, bool)
+        self._pair = np.zeros(0, np.int64)  # detection matched in this update (where matched)
         self._time: float | None = None
         self._next_id = 0
         self._lost: list[tuple[int, np.ndarray, np.ndarray, float]] = []  # (id, state, covariance, time of loss)
@@ -138,50 +142,39 @@ class Tracker:
             _predict_kernel(self._x, self._p, time_s - self._time, cfg.accel_std_m_s2 ** 2)
         self._time = time_s
         x0, y0, yaw = (float(v) for v in robot_pose_world)
-        c, s = np.cos(yaw), np.sin(yaw)
-        det_r = detections.pos_robot
-        n_det = len(det_r)
-        z = np.empty((n_det, 2))
-        z[:, 0] = x0 + c * det_r[:, 0] - s * det_r[:, 1]
-        z[:, 1] = y0 + s * det_r[:, 0] + c * det_r[:, 1]
-
-        matched_det = np.zeros(n_det, bool)
-        matched_trk = np.zeros(n_tracks, bool)
+        c, s = math.cos(yaw), math.sin(yaw)
+        n_det = len(detections.pos_robot)
+        z, cost, s_inv = _gate_kernel(self._x, self._p, np.asarray(detections.pos_robot, np.float64),
+                                      np.asarray(detections.partial, np.bool_), x0, y0, c, s, cfg.meas_std_m ** 2,
+                                      cfg.partial_meas_std_m ** 2, cfg.gate_chi2, cfg.gate_m ** 2, _BIG)
+        matched_trk = np.zeros(n_tracks, np.bool_)
+        matched_det = np.zeros(n_det, np.bool_)
         if n_tracks and n_det:
-            meas_var = np.where(detections.partial, cfg.partial_meas_std_m ** 2, cfg.meas_std_m ** 2)
-            cost, s_inv = _gate_kernel(self._x, self._p, z, meas_var, cfg.gate_chi2, cfg.gate_m ** 2, _BIG)
-            rows_all, cols_all = [], []
-            conf = self._confirmed
-            for trk in (np.flatnonzero(conf), np.flatnonzero(~conf)):
-                if trk.size == 0:
-                    continue
-                det = np.flatnonzero(~matched_det) if rows_all else np.arange(n_det)
-                if det.size == 0:
-                    break
-                sub = cost[np.ix_(trk, det)]
-                r, cidx = linear_sum_assignment(sub)
-                good = sub[r, cidx] < _BIG
-                rows_all.append(trk[r[good]])
-                cols_all.append(det[cidx[good]])
-                matched_det[det[cidx[good]]] = True
-            rows = np.concatenate(rows_all) if len(rows_all) > 1 else rows_all[0]
-            if rows.size:
-                cols = np.concatenate(cols_all) if len(cols_all) > 1 else cols_all[0]
-                matched_trk[rows] = True
-                _correct_kernel(self._x, self._p, rows, cols, z, s_inv)
-                self._hits[rows] += 1
-                self._last_hit[rows] = time_s
+            # Confirmed tracks first, then tentative ones on the detections left; a group whose gated pairs
+            # do not conflict (the usual case with a 0.4 m gate) needs no Hungarian call.
+            for group in (self._confirmed, ~self._confirmed):
+                if _unique_pairs_kernel(cost, group, matched_trk, matched_det, self._pair, _BIG):
+                    trk = np.flatnonzero(group)
+                    det = np.flatnonzero(~matched_det)
+                    if trk.size and det.size:
+                        sub = cost[trk][:, det]
+                        r, cidx = linear_sum_assignment(sub)
+                        good = sub[r, cidx] < _BIG
+                        matched_trk[trk[r[good]]] = True
+                        matched_det[det[cidx[good]]] = True
+                        self._pair[trk[r[good]]] = det[cidx[good]]
+            if matched_trk.any():
+                _correct_kernel(self._x, self._p, self._hits, self._last_hit, matched_trk, self._pair, z, s_inv,
+                                time_s)
         # Track life: confirm, drop tentative misses, stale coasts and visibly empty places.
-        newly_confirmed = ~self._confirmed & (self._hits >= cfg.confirm_hits)
-        self._confirmed |= newly_confirmed
-        coasting = ~matched_trk & self._confirmed
-        if scan is not None and coasting.any():
-            _count_empty_kernel(self._x, self._empty, coasting, x0, y0, c, s,
-                                np.ascontiguousarray(scan.ranges, np.float32), float(scan.angle_min),
-                                float(scan.angle_increment))
-        self._empty[~coasting] = 0
-        alive = np.where(self._confirmed, time_s - self._last_hit <= cfg.max_coast_s, matched_trk)
-        alive &= self._empty < cfg.max_seen_empty_scans
+        if scan is not None:
+            ranges, amin, inc = np.ascontiguousarray(scan.ranges, np.float32), float(scan.angle_min), \
+                float(scan.angle_increment)
+        else:
+            ranges, amin, inc = _NO_RANGES, 0.0, 1.0
+        alive, newly_confirmed = _life_kernel(self._x, self._confirmed, self._hits, self._last_hit, self._empty,
+                                              matched_trk, time_s, cfg.confirm_hits, cfg.max_coast_s,
+                                              cfg.max_seen_empty_scans, x0, y0, c, s, ranges, amin, inc)
         if cfg.relink_window_s > 0.0:
             dead = self._confirmed & ~alive
             for i in np.flatnonzero(dead):
@@ -246,11 +239,15 @@ class Tracker:
         self._last_hit = np.concatenate([self._last_hit, np.full(k, time_s)])
         self._empty = np.concatenate([self._empty, np.zeros(k, np.int64)])
         self._confirmed = np.concatenate([self._confirmed, np.full(k, cfg.confirm_hits <= 1)])
+        self._pair = np.concatenate([self._pair, np.zeros(k, np.int64)])
 
     def _merge(self, matched: np.ndarray) -> None:
+        merge2 = self.config.merge_dist_m ** 2
+        if not _any_close_kernel(self._x, merge2):
+            return
         # Older (then confirmed) tracks win: visit in order of seniority.
         order = np.lexsort((self._ids, ~self._confirmed))
-        drop = _merge_kernel(self._x, order, self.config.merge_dist_m ** 2, matched, self._confirmed)
+        drop = _merge_kernel(self._x, order, merge2, matched, self._confirmed)
         if drop.any():
             self._keep(~drop)
 
@@ -292,9 +289,14 @@ def _predict_kernel(x, p, dt, q):
 
 
 @njit(cache=True)
-def _gate_kernel(x, p, z, meas_var, gate_chi2, gate_m2, big):
-    """Costs (T, D): squared Mahalanobis distance + log det S, gated pairs at `big`; and the (T, D, 2, 2) S^-1."""
-    nt, nd = x.shape[0], z.shape[0]
+def _gate_kernel(x, p, det_r, partial, x0, y0, c, s, var_full, var_partial, gate_chi2, gate_m2, big):
+    """Detections to the world frame (D, 2); costs (T, D): squared Mahalanobis distance + log det S, gated
+    pairs at `big`; and the (T, D, 2, 2) S^-1 of the pairs inside the gate."""
+    nt, nd = x.shape[0], det_r.shape[0]
+    z = np.empty((nd, 2))
+    for d in range(nd):
+        z[d, 0] = x0 + c * det_r[d, 0] - s * det_r[d, 1]
+        z[d, 1] = y0 + s * det_r[d, 0] + c * det_r[d, 1]
     cost = np.empty((nt, nd))
     s_inv = np.empty((nt, nd, 2, 2))
     for t in range(nt):
@@ -303,26 +305,57 @@ def _gate_kernel(x, p, z, meas_var, gate_chi2, gate_m2, big):
             if ex * ex + ey * ey >= gate_m2:
                 cost[t, d] = big
                 continue
-            a = p[t, 0, 0] + meas_var[d]
-            c = p[t, 1, 1] + meas_var[d]
+            mv = var_partial if partial[d] else var_full
+            a = p[t, 0, 0] + mv
+            cc = p[t, 1, 1] + mv
             b = p[t, 0, 1]
-            det = a * c - b * b
-            i00, i11, i01 = c / det, a / det, -b / det
+            det = a * cc - b * b
+            i00, i11, i01 = cc / det, a / det, -b / det
             s_inv[t, d, 0, 0] = i00
             s_inv[t, d, 1, 1] = i11
             s_inv[t, d, 0, 1] = i01
             s_inv[t, d, 1, 0] = i01
             d2 = ex * (i00 * ex + i01 * ey) + ey * (i01 * ex + i11 * ey)
-            cost[t, d] = d2 + np.log(det) if d2 < gate_chi2 else big
-    return cost, s_inv
+            cost[t, d] = d2 + math.log(det) if d2 < gate_chi2 else big
+    return z, cost, s_inv
 
 
 @njit(cache=True)
-def _correct_kernel(x, p, rows, cols, z, s_inv):
-    """Kalman update of track rows[k] with detection cols[k]: K = P H^T S^-1, x += K e, P -= K H P."""
+def _unique_pairs_kernel(cost, group, matched_trk, matched_det, pair, big):
+    """When no track of `group` has two free detections in its gate and no free detection lies in two of their
+    gates, the assignment is those pairs: record them and return False; otherwise change nothing, return True."""
+    nt, nd = cost.shape
+    row_n = np.zeros(nt, np.int64)
+    col_n = np.zeros(nd, np.int64)
+    row_d = np.full(nt, -1, np.int64)
+    for t in range(nt):
+        if not group[t]:
+            continue
+        for d in range(nd):
+            if not matched_det[d] and cost[t, d] < big:
+                row_n[t] += 1
+                col_n[d] += 1
+                row_d[t] = d
+                if row_n[t] > 1 or col_n[d] > 1:
+                    return True
+    for t in range(nt):
+        if row_d[t] >= 0:
+            matched_trk[t] = True
+            matched_det[row_d[t]] = True
+            pair[t] = row_d[t]
+    return False
+
+
+@njit(cache=True)
+def _correct_kernel(x, p, hits, last_hit, matched, pair, z, s_inv, time_s):
+    """Kalman update of each matched track t with detection pair[t]: K = P H^T S^-1, x += K e, P -= K H P."""
     gain = np.empty((4, 2))
-    for k in range(rows.shape[0]):
-        t, d = rows[k], cols[k]
+    top0 = np.empty(4)
+    top1 = np.empty(4)
+    for t in range(x.shape[0]):
+        if not matched[t]:
+            continue
+        d = pair[t]
         si = s_inv[t, d]
         pt = p[t]
         for i in range(4):
@@ -331,11 +364,60 @@ def _correct_kernel(x, p, rows, cols, z, s_inv):
         ex, ey = z[d, 0] - x[t, 0], z[d, 1] - x[t, 1]
         for i in range(4):
             x[t, i] += gain[i, 0] * ex + gain[i, 1] * ey
-        top0 = pt[0].copy()
-        top1 = pt[1].copy()
+        for j in range(4):
+            top0[j] = pt[0, j]
+            top1[j] = pt[1, j]
         for i in range(4):
             for j in range(4):
                 pt[i, j] -= gain[i, 0] * top0[j] + gain[i, 1] * top1[j]
+        hits[t] += 1
+        last_hit[t] = time_s
+
+
+@njit(cache=True)
+def _life_kernel(x, confirmed, hits, last_hit, empty, matched, time_s, confirm_hits, max_coast, max_empty,
+                 x0, y0, c, s, ranges, angle_min, inc):
+    """Confirm tracks with enough hits; count, for coasting confirmed tracks, the scans in which the three beams
+    nearest their bearing all reach past their centre (a person there would stop them about one radius short
+    of it; a dropped beam, nan, is no evidence; no scan: no counting); return (alive, newly confirmed)."""
+    nt = x.shape[0]
+    n = ranges.shape[0]
+    alive = np.zeros(nt, np.bool_)
+    newly = np.zeros(nt, np.bool_)
+    for k in range(nt):
+        if not confirmed[k] and hits[k] >= confirm_hits:
+            confirmed[k] = True
+            newly[k] = True
+        if matched[k] or not confirmed[k]:
+            empty[k] = 0
+        elif n > 0:
+            dx, dy = x[k, 0] - x0, x[k, 1] - y0
+            xr, yr = c * dx + s * dy, -s * dx + c * dy
+            dist = math.hypot(xr, yr)
+            i = int(np.rint((math.atan2(yr, xr) - angle_min) / inc))
+            through = 1 <= i <= n - 2
+            if through:
+                for j in range(i - 1, i + 2):
+                    if not (ranges[j] > dist):
+                        through = False
+            empty[k] = empty[k] + 1 if through else 0
+        if confirmed[k]:
+            alive[k] = time_s - last_hit[k] <= max_coast and empty[k] < max_empty
+        else:
+            alive[k] = matched[k]
+    return alive, newly
+
+
+@njit(cache=True)
+def _any_close_kernel(x, merge2):
+    """Are any two tracks closer than sqrt(merge2)?"""
+    n = x.shape[0]
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx, dy = x[i, 0] - x[j, 0], x[i, 1] - x[j, 1]
+            if dx * dx + dy * dy < merge2:
+                return True
+    return False
 
 
 @njit(cache=True)
@@ -356,24 +438,3 @@ def _merge_kernel(x, order, merge2, matched, confirmed):
             if dx * dx + dy * dy < merge2:
                 drop[j] = True
     return drop
-
-
-@njit(cache=True)
-def _count_empty_kernel(x, empty, coasting, x0, y0, c, s, ranges, angle_min, inc):
-    """For coasting tracks: count a scan in which the three beams nearest their bearing all reach past their
-    centre (a person there would stop them about one radius short of it; a dropped beam, nan, is no evidence),
-    and reset the count otherwise."""
-    n = ranges.shape[0]
-    for k in range(x.shape[0]):
-        if not coasting[k]:
-            continue
-        dx, dy = x[k, 0] - x0, x[k, 1] - y0
-        xr, yr = c * dx + s * dy, -s * dx + c * dy
-        dist = np.hypot(xr, yr)
-        i = int(np.rint((np.arctan2(yr, xr) - angle_min) / inc))
-        through = 1 <= i <= n - 2
-        if through:
-            for j in range(i - 1, i + 2):
-                if not (ranges[j] > dist):
-                    through = False
-        empty[k] = empty[k] + 1 if through else 0
