@@ -105,3 +105,23 @@ def test_a_ghost_passing_close_does_not_steal_a_kept_correspondence():
     assert s["counts"]["id_switches"] == 0 and s["counts"]["fp"] == 1
     add(acc, gt, gt, [1.0], tracks_of([5], [[1.05, 0.0]]))  # track 0 gone: now 5 takes over, one switch
     assert acc.summary()["counts"]["id_switches"] == 1
+
+
+def test_match_without_conflicts_skips_the_hungarian_call_and_agrees_with_it():
+    from scipy.optimize import linear_sum_assignment
+
+    from twin.perception.metrics import _match
+
+    rng = np.random.default_rng(0)
+    for trial in range(300):
+        n, m = rng.integers(0, 12, size=2)
+        a, b = rng.uniform(0, 3 + trial % 5, (n, 2)), rng.uniform(0, 3 + trial % 5, (m, 2))
+        r, c = _match(a, b, 0.5)
+        if n == 0 or m == 0:
+            assert len(r) == len(c) == 0
+            continue
+        d = np.hypot(*(a[:, None, :] - b[None, :, :]).transpose(2, 0, 1))
+        rr, cc = linear_sum_assignment(np.where(d <= 0.5, d, 1e6))
+        keep = d[rr, cc] <= 0.5
+        np.testing.assert_array_equal(r, rr[keep])
+        np.testing.assert_array_equal(c, cc[keep])

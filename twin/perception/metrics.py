@@ -77,10 +77,19 @@ def visible_fraction(
 
 
 def _match(a: np.ndarray, b: np.ndarray, max_dist: float) -> tuple[np.ndarray, np.ndarray]:
+    """Minimum-distance one-to-one matching of rows of `a` to rows of `b` within `max_dist` (pairs sorted by row).
+
+    When no gated candidate competes with another (every row and column has at most one pair within
+    `max_dist`, the usual case at 0.3-0.5 m), the assignment is those pairs and the Hungarian call is skipped.
+    """
     if len(a) == 0 or len(b) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    d = np.hypot(*(a[:, None, :] - b[None, :, :]).transpose(2, 0, 1))
-    r, c = linear_sum_assignment(np.where(d <= max_dist, d, 1e6))
+    d = np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1])
+    gated = d <= max_dist
+    if gated.sum(axis=1).max() <= 1 and gated.sum(axis=0).max() <= 1:
+        r, c = np.nonzero(gated)
+        return r.astype(np.int64), c.astype(np.int64)
+    r, c = linear_sum_assignment(np.where(gated, d, 1e6))
     ok = d[r, c] <= max_dist
     return r[ok], c[ok]
 
@@ -155,8 +164,10 @@ class PerceptionMetrics:
                 if i is not None and g < len(gt_pos) and np.hypot(*(t_pos[i] - gt_pos[g])) <= thr:
                     keep_t.append(i)
                     keep_g.append(g)
-        free_t = np.setdiff1d(np.arange(len(t_pos)), keep_t)
-        free_g = np.setdiff1d(np.arange(len(gt_pos)), keep_g)
+        free_t, free_g = np.ones(len(t_pos), bool), np.ones(len(gt_pos), bool)
+        free_t[keep_t] = False
+        free_g[keep_g] = False
+        free_t, free_g = np.flatnonzero(free_t), np.flatnonzero(free_g)
         r, c = _match(t_pos[free_t], gt_pos[free_g], thr)
         return (np.concatenate([np.asarray(keep_t, np.int64), free_t[r]]),
                 np.concatenate([np.asarray(keep_g, np.int64), free_g[c]]))
