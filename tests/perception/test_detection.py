@@ -1,6 +1,7 @@
 """Person detection: known circles are found where they are; walls, slivers and the field of view's edges are not."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -82,3 +83,19 @@ def test_capsules_in_the_twin_are_detected():
         det = detect(lidar.scan())
         assert len(det) == len(truth)
         assert match(det.pos_robot, truth).max() < 0.08
+
+
+def test_a_mixed_pixel_does_not_glue_two_people_together(make_scan):
+    """B stands behind A's left shoulder; the beam straddling A's edge reads halfway between the two. Left in,
+    that one point bridges the range jump and A and B become one segment, fitted as nobody."""
+    truth = np.array([[3.0, 0.0], [3.4, 0.5]])
+    scan = make_scan(truth)
+    r = scan.ranges.astype(np.float64)
+    for j in np.flatnonzero(np.abs(np.diff(r)) > 0.2):
+        if max(r[j], r[j + 1]) < 10.0:  # an edge between the two people, not against the empty background
+            k = j + 1 if r[j + 1] > r[j] else j
+            r[k] = 0.5 * (r[j] + r[j + 1])
+    mixed = replace(scan, ranges=r.astype(np.float32))
+    det = detect(mixed)
+    assert len(det) == 2 and match(det.pos_robot, truth).max() < 0.1
+    assert len(detect(mixed, DetectorConfig(mixed_pixel_m=0.0))) == 0
