@@ -14,7 +14,7 @@ then:
 * *Gating*: a detection may feed a track only when its Mahalanobis distance under the predicted
   innovation covariance is below ``gate_chi2`` (2 degrees of freedom) and it lies within
   ``gate_m`` (0.4 m: people in a dense crowd walk 0.6-0.8 m apart, and a wider gate lets a track
-  whose person is hidden jump to the neighbour; on 16 development episodes of 20 pedestrians
+  whose person is hidden jump to the neighbour; on 8 development episodes of 20 pedestrians
   going from 1 m to 0.5 m halved the identity switches and cut the velocity error by a third).
 * *Assignment*: ``scipy.optimize.linear_sum_assignment`` on the negative log-likelihoods
   (squared Mahalanobis distance plus ``log det S``, so a coasting track with a wide covariance
