@@ -227,3 +227,25 @@ def test_a_coasting_track_does_not_merge_away_a_seen_neighbour():
         tracks = tracker.update(detections([[3.0, 0.5]]), pose, k * DT)
         near_b = np.linalg.norm(tracks.pos_world - [3.0, 0.5], axis=1) < 0.1
         assert b_id in tracks.ids[near_b].tolist()
+
+
+def test_a_hidden_person_stays_reported_longer_than_one_in_free_view(make_scan):
+    """Both tracks lose their detections at once. Behind a nearer person the track is reported for
+    report_occluded_s; in free view (no scan to tell), for report_coast_s; both stay alive meanwhile."""
+    cfg = TrackerConfig(report_coast_s=0.5, report_occluded_s=1.0, max_coast_s=2.0)
+    pose = np.zeros(3)
+    reported = {}
+    for case in ("occluded", "no scan"):
+        tracker = Tracker(cfg)
+        for k in range(10):
+            tracker.update(detections([[4.0, 0.0]]), pose, k * DT)
+        shown = []
+        for k in range(10, 10 + round(1.5 / DT)):
+            scan = make_scan([[2.0, 0.0]]) if case == "occluded" else None
+            dets = detections([[2.0, 0.0]]) if case == "occluded" else detections([])
+            tracks = tracker.update(dets, pose, k * DT, scan)
+            shown.append(bool(np.any(np.linalg.norm(tracks.pos_world - [4.0, 0.0], axis=1) < 0.1)))
+        assert any(int(i) == 0 for i in tracker._ids)  # still alive inside the tracker
+        reported[case] = sum(shown) * DT
+    assert reported["occluded"] == pytest.approx(1.0, abs=DT + 1e-9)
+    assert reported["no scan"] == pytest.approx(0.5, abs=DT + 1e-9)

@@ -29,11 +29,15 @@ then:
   scans in a row whose beams at its bearing reach past its predicted centre (negative evidence; a
   person hidden behind another, or outside the field of view, is not disproved and keeps coasting).
 * *Reporting*: ``update`` returns the tentative tracks and the confirmed tracks that had a
-  detection within the last ``report_coast_s`` (0.5 s). A confirmed track coasting for longer
-  stays inside the tracker, so a detection in its gate (or re-identification) gives the person
-  its id back, but it is not reported: after half a second unseen in a crowd its constant-velocity
-  guess is more often wrong than right (its velocity error is 0.3 m/s at 20 pedestrians), so the
-  NavState leaves that person out, as it leaves out a person never seen.
+  detection within the last ``report_coast_s`` (0.5 s), or within ``report_occluded_s`` (1 s)
+  while the beams at their bearing stop well in front of them (hidden behind someone). A confirmed
+  track coasting for longer stays inside the tracker, so a detection in its gate (or
+  re-identification) gives the person its id back, but it is not reported: after half a second
+  unseen in a crowd its constant-velocity guess is more often wrong than right (its velocity error
+  is 0.3 m/s at 20 pedestrians), so the NavState leaves that person out, as it leaves out a person
+  never seen. (Reporting occluded tracks for 1 s rather than 0.5 s costs 0.02 m/s of velocity
+  RMSE at 20 pedestrians and gave the closed loop 2.5 points of success, within noise; 2 s gave
+  5 points but 0.16 m/s.)
 * *Duplicates*: of two tracks closer than ``merge_dist_m`` the younger is removed, except that a
   coasting confirmed track and a matched confirmed track never merge (a hidden person's guess has
   drifted onto a neighbour who is seen: two people).
@@ -86,6 +90,11 @@ class TrackerConfig:
     #: A confirmed track is reported while its last detection is at most this old (it lives on,
     #: unreported, until ``max_coast_s`` or negative evidence ends it).
     report_coast_s: float = 0.5
+    #: ... and while the scan shows something well in front of it (``occluded_margin_m`` short of its
+    #: predicted centre, on the three beams at its bearing), for up to this long: a person hidden
+    #: behind another is most likely still there.
+    report_occluded_s: float = 1.0
+    occluded_margin_m: float = 0.5
     #: Re-identification: a newly confirmed track takes the id of a confirmed track lost in the last
     #: ``relink_window_s`` whose loss position is within ``relink_dist_m``, or whose predicted
     #: position is within ``relink_max_m`` and the ``relink_chi2`` gate (0 s: off).
@@ -98,7 +107,8 @@ class TrackerConfig:
     def __post_init__(self) -> None:
         require_positive(self, "accel_std_m_s2", "meas_std_m", "partial_meas_std_m", "init_vel_std_m_s",
                          "gate_chi2", "gate_m", "max_coast_s", "merge_dist_m", "relink_chi2")
-        require_non_negative(self, "report_coast_s", "relink_window_s", "relink_dist_m", "relink_max_m")
+        require_non_negative(self, "report_coast_s", "report_occluded_s", "occluded_margin_m", "relink_window_s",
+                             "relink_dist_m", "relink_max_m")
         require_int(self, "confirm_hits", minimum=1)
         require_int(self, "max_seen_empty_scans", minimum=1)
 
@@ -106,7 +116,7 @@ class TrackerConfig:
 class Tracker:
     """Tracks of one robot's perception (see the module docstring)."""
 
-    _FIELDS = ("_x", "_p", "_ids", "_hits", "_born", "_last_hit", "_empty", "_confirmed", "_pair")
+    _FIELDS = ("_x", "_p", "_ids", "_hits", "_born", "_last_hit", "_empty", "_confirmed", "_pair", "_occluded")
 
     def __init__(self, config: TrackerConfig = TrackerConfig()):
         self.config = config
@@ -122,6 +132,7 @@ class Tracker:
         self._empty = np.zeros(0, np.int64)
         self._confirmed = np.zeros(0, bool)
         self._pair = np.zeros(0, np.int64)  # detection matched in this update (where matched)
+        self._occluded = np.zeros(0, bool)  # coasting, and the beams at its bearing stop well short of it
         self._time: float | None = None
         self._next_id = 0
         self._lost: list[tuple[int, np.ndarray, np.ndarray, float]] = []  # (id, state, covariance, time of loss)
@@ -174,7 +185,8 @@ class Tracker:
             ranges, amin, inc = _NO_RANGES, 0.0, 1.0
         alive, newly_confirmed = _life_kernel(self._x, self._confirmed, self._hits, self._last_hit, self._empty,
                                               matched_trk, time_s, cfg.confirm_hits, cfg.max_coast_s,
-                                              cfg.max_seen_empty_scans, x0, y0, c, s, ranges, amin, inc)
+                                              cfg.max_seen_empty_scans, x0, y0, c, s, ranges, amin, inc,
+                                              self._occluded, cfg.occluded_margin_m)
         if cfg.relink_window_s > 0.0:
             dead = self._confirmed & ~alive
             for i in np.flatnonzero(dead):
@@ -240,6 +252,7 @@ class Tracker:
         self._empty = np.concatenate([self._empty, np.zeros(k, np.int64)])
         self._confirmed = np.concatenate([self._confirmed, np.full(k, cfg.confirm_hits <= 1)])
         self._pair = np.concatenate([self._pair, np.zeros(k, np.int64)])
+        self._occluded = np.concatenate([self._occluded, np.zeros(k, bool)])
 
     def _merge(self, matched: np.ndarray) -> None:
         merge2 = self.config.merge_dist_m ** 2
@@ -252,10 +265,11 @@ class Tracker:
             self._keep(~drop)
 
     def tracks(self) -> Tracks:
-        """The reported tracks now (copies): tentative ones, and confirmed ones seen within ``report_coast_s``."""
+        """The reported tracks now (copies): tentative ones, and confirmed ones seen within ``report_coast_s``
+        (``report_occluded_s`` while hidden behind something)."""
         t = 0.0 if self._time is None else self._time
         coast = t - self._last_hit
-        shown = ~self._confirmed | (coast <= self.config.report_coast_s)
+        shown = ~self._confirmed | (coast <= np.where(self._occluded, self.config.report_occluded_s, self.config.report_coast_s))
         if shown.all():
             return Tracks(stamp=t, ids=self._ids.copy(), pos_world=self._x[:, 0:2].copy(),
                           vel_world=self._x[:, 2:4].copy(), cov=self._p.copy(), confirmed=self._confirmed.copy(),
@@ -376,7 +390,7 @@ def _correct_kernel(x, p, hits, last_hit, matched, pair, z, s_inv, time_s):
 
 @njit(cache=True)
 def _life_kernel(x, confirmed, hits, last_hit, empty, matched, time_s, confirm_hits, max_coast, max_empty,
-                 x0, y0, c, s, ranges, angle_min, inc):
+                 x0, y0, c, s, ranges, angle_min, inc, occluded, margin):
     """Confirm tracks with enough hits; count, for coasting confirmed tracks, the scans in which the three beams
     nearest their bearing all reach past their centre (a person there would stop them about one radius short
     of it; a dropped beam, nan, is no evidence; no scan: no counting); return (alive, newly confirmed)."""
@@ -390,17 +404,22 @@ def _life_kernel(x, confirmed, hits, last_hit, empty, matched, time_s, confirm_h
             newly[k] = True
         if matched[k] or not confirmed[k]:
             empty[k] = 0
+            occluded[k] = False
         elif n > 0:
             dx, dy = x[k, 0] - x0, x[k, 1] - y0
             xr, yr = c * dx + s * dy, -s * dx + c * dy
             dist = math.hypot(xr, yr)
             i = int(np.rint((math.atan2(yr, xr) - angle_min) / inc))
             through = 1 <= i <= n - 2
+            hidden = through
             if through:
                 for j in range(i - 1, i + 2):
                     if not (ranges[j] > dist):
                         through = False
+                    if not (ranges[j] < dist - margin):
+                        hidden = False
             empty[k] = empty[k] + 1 if through else 0
+            occluded[k] = hidden
         if confirmed[k]:
             alive[k] = time_s - last_hit[k] <= max_coast and empty[k] < max_empty
         else:
