@@ -5,18 +5,19 @@ API::
     detections = detect(scan, DetectorConfig())   # twin.contracts.Detections, robot frame
 
 1. *Segmentation.* Valid beams become points in the sensor frame (the LiDAR sits on the robot's
-   vertical axis, so the sensor frame is the robot frame). A *mixed pixel* is dropped first: a
-   point within ``mixed_pixel_max_range_m`` whose range lies between its two neighbours' and more
-   than ``mixed_pixel_m`` from each, while the next beams out on both sides are flat (the echo of a
-   beam straddling an edge, averaged between the two surfaces). Left in, such a point bridges the
-   range jump between a person and whoever stands behind, and the two become one segment; dropping
-   it raised precision at 20 pedestrians from 0.996 to 0.999, recall from 0.989 to 0.993 and cut
+   vertical axis, so the sensor frame is the robot frame). A *mixed pixel* is dropped first: a point
+   within ``mixed_pixel_max_range_m`` whose range lies between its two neighbours' and more than
+   ``mixed_pixel_m`` from each, while the next beams out on both sides are flat (the echo of a beam
+   straddling an edge, averaged between the two surfaces). Left in, such a point bridges the range
+   jump between a person and whoever stands behind, and the two become one segment; dropping it
+   raised precision at 20 pedestrians from 0.996 to 0.999, recall from 0.989 to 0.993 and cut
    identity switches by 17% (16 development episodes). A grazing wall, whose ranges ramp steadily,
-   is not touched (and beyond 10 m its steps would look alike, so the rule stops there). A new segment starts where consecutive
-   points are more than ``segment_gap_m`` apart or more than ``max_missing_beams`` invalid beams
-   lie between them. Two people standing shoulder to shoulder give one wide segment with a deep
-   notch between the two arcs: a segment wider than ``max_width_m`` is split at its deepest interior
-   range maximum when that notch is ``split_depth_m`` deep (people, not walls, have notches).
+   is not touched (and beyond 10 m its steps would look alike, so the rule stops there). A new
+   segment starts where consecutive points are more than ``segment_gap_m`` apart or more than
+   ``max_missing_beams`` invalid beams lie between them. Two people standing shoulder to shoulder
+   give one wide segment with a deep notch between the two arcs: a segment wider than
+   ``max_width_m`` is split at its deepest interior range maximum when that notch is
+   ``split_depth_m`` deep (people, not walls, have notches).
 2. *Circle fit.* Each segment gets a circle of the known body radius ``person_radius_m``
    (the detector's prior about people; the pedestrians' capsule radius at the scan height), by a
    few Gauss-Newton steps on the point-to-circle distances. The start is the symmetric-silhouette guess: on the bearing
