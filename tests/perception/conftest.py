@@ -28,7 +28,7 @@ def circle_scan(centres, radius=0.3, *, std=0.0, seed=0, stamp=0.0, fov_deg=270.
         den = d[:, 0] * (-e[1]) - d[:, 1] * (-e[0])
         with np.errstate(divide="ignore", invalid="ignore"):
             t = (p0[0] * (-e[1]) - p0[1] * (-e[0])) / den
-            s = (d[:, 0] * p0[1] - d[:, 1] * p0[0]) / -den
+            s = (d[:, 0] * p0[1] - d[:, 1] * p0[0]) / den
         hit = (t > 0) & (s >= 0) & (s <= 1)
         best = np.minimum(best, np.where(hit, t, np.inf))
     r = best + np.random.default_rng(seed).normal(0, std, n) if std else best

@@ -35,9 +35,13 @@ def test_noise_free_circle_centre_is_exact(make_scan):
 
 
 def test_walls_are_not_people(make_scan):
+    """Walls 4 m away on three sides, seen head-on and at grazing angles, in 40 noisy scans: only the person.
+    (Before the notch depth was checked on median-smoothed ranges, noise notches cut these walls into
+    person-sized pieces in 21 of 50 scans.)"""
     walls = [((-5, 4), (8, 4)), ((8, 4), (8, -4)), ((8, -4), (-5, -4))]
-    det = detect(make_scan([[3.0, 0.0]], walls=walls, std=0.02))
-    assert len(det) == 1 and np.allclose(det.pos_robot, [[3.0, 0.0]], atol=0.05)
+    for seed in range(40):
+        det = detect(make_scan([[3.0, 0.0]], walls=walls, std=0.02, seed=seed))
+        assert len(det) == 1 and np.allclose(det.pos_robot, [[3.0, 0.0]], atol=0.05), seed
 
 
 def test_people_shoulder_to_shoulder_are_split(make_scan):

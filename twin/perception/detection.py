@@ -10,14 +10,16 @@ API::
    ``mixed_pixel_m`` from each, while the next beams out on both sides are flat (the echo of a beam
    straddling an edge, averaged between the two surfaces). Left in, such a point bridges the range
    jump between a person and whoever stands behind, and the two become one segment; dropping it
-   raised precision at 20 pedestrians from 0.996 to 0.999, recall from 0.989 to 0.993 and cut
-   identity switches by 17% (16 development episodes). A grazing wall, whose ranges ramp steadily,
-   is not touched (and beyond 10 m its steps would look alike, so the rule stops there). A new
+   raised precision at 20 pedestrians from 0.996 to 0.999 and cut identity switches by 16% (16
+   development episodes). A grazing wall, whose ranges ramp steadily, is left alone: the two steps
+   beyond each neighbour must be flat, the jump across the point must exceed ``segment_gap_m``, and
+   beyond 10 m the rule stops. A new
    segment starts where consecutive points are more than ``segment_gap_m`` apart or more than
    ``max_missing_beams`` invalid beams lie between them. Two people standing shoulder to shoulder
    give one wide segment with a deep notch between the two arcs: a segment wider than
    ``max_width_m`` is split at its deepest interior range maximum when that notch is
-   ``split_depth_m`` deep (people, not walls, have notches).
+   ``split_depth_m`` deep (people, not walls, have notches), both on the raw ranges and, at half
+   that depth, on ranges smoothed by a 3-point median (a noisy flat wall has single-beam notches).
 2. *Circle fit.* Each segment gets a circle of the known body radius ``person_radius_m``
    (the detector's prior about people; the pedestrians' capsule radius at the scan height), by a
    few Gauss-Newton steps on the point-to-circle distances. The start is the symmetric-silhouette guess: on the bearing
@@ -102,23 +104,37 @@ def detect(scan: LaserScan, config: DetectorConfig = DetectorConfig()) -> Detect
 
 @njit(cache=True)
 def _notch(r: np.ndarray, a: int, b: int, min_points: int) -> tuple[int, float]:
-    """Deepest interior range maximum of points [a, b): (offset, depth below the nearer side's closest point)."""
+    """Deepest interior range maximum of points [a, b): (offset, depth below the nearer side's closest point).
+
+    The depth is the smaller of the raw one and twice the one on ranges smoothed by a 3-point running
+    median: on raw ranges a wide flat surface shows noise "notches" of about 5 sigma (its highest point
+    against its lowest), which cut a wall near the robot into person-sized pieces; the notch between two
+    people spans several beams and keeps most of its depth under the median."""
     length = b - a
-    left = np.empty(length)
-    right = np.empty(length)
-    lo = np.inf
+    rs = np.empty(length)
     for j in range(length):
-        lo = min(lo, r[a + j])
-        left[j] = lo
-    lo = np.inf
-    for j in range(length - 1, -1, -1):
-        lo = min(lo, r[a + j])
-        right[j] = lo
+        lo_j, hi_j = max(a, a + j - 1), min(b, a + j + 2)
+        rs[j] = np.median(r[lo_j:hi_j])
     best, best_depth = -1, -np.inf
-    for j in range(min_points, length - min_points):
-        depth = r[a + j] - max(left[j - 1], right[j + 1])
-        if depth > best_depth:
-            best, best_depth = j, depth
+    for src in range(2):
+        v = r[a:b] if src == 0 else rs
+        left = np.empty(length)
+        right = np.empty(length)
+        lo = np.inf
+        for j in range(length):
+            lo = min(lo, v[j])
+            left[j] = lo
+        lo = np.inf
+        for j in range(length - 1, -1, -1):
+            lo = min(lo, v[j])
+            right[j] = lo
+        if src == 0:
+            for j in range(min_points, length - min_points):
+                depth = v[j] - max(left[j - 1], right[j + 1])
+                if depth > best_depth:
+                    best, best_depth = j, depth
+        elif best >= 0:
+            best_depth = min(best_depth, 2.0 * (v[best] - max(left[best - 1], right[best + 1])))
     return a + best, best_depth
 
 
@@ -134,12 +150,13 @@ def _detect_kernel(ranges, angle_min, inc, range_min, range_max, gap_m, max_miss
     m = 0
     for i in range(n):
         r = ranges[i]
-        if mixed > 0.0 and 1 < i < n - 2:
+        if mixed > 0.0 and 2 < i < n - 3:
             ra, rb = ranges[i - 1], ranges[i + 1]
             d1, d2 = r - ra, rb - r
             step = min(abs(d1), abs(d2))
-            if d1 * d2 > 0.0 and step > mixed and min(ra, rb) < mixed_range and abs(rb - ra) > 3.0 * mixed and max(
-                    abs(ra - ranges[i - 2]), abs(ranges[i + 2] - rb)) < 0.5 * step:
+            if d1 * d2 > 0.0 and step > mixed and min(ra, rb) < mixed_range and abs(rb - ra) > gap_m and max(
+                    abs(ra - ranges[i - 2]), abs(ranges[i - 2] - ranges[i - 3]), abs(ranges[i + 2] - rb),
+                    abs(ranges[i + 3] - ranges[i + 2])) < 0.5 * step:
                 continue  # between two flat neighbourhoods, far from both: an echo averaged over an edge
         if r >= range_min and r < range_max:  # False for nan
             a = angle_min + inc * i
