@@ -559,7 +559,7 @@ def plot_before_after(config: TuningConfig, before: WheelGains, after: WheelGain
         axes[1, 2].plot(trial[ok], values[ok], ".", color="0.6", label="trial")
         axes[1, 2].plot(trial[ok], np.minimum.accumulate(values[ok]), color="k", label="best so far")
         axes[1, 2].set_yscale("log")
-        axes[1, 2].set(title="search history (objective)", xlabel="trial")
+        axes[1, 2].set(title="search history (objective + reference penalty)", xlabel="trial")
     else:
         axes[1, 2].axis("off")
     for ax in axes.flat:
