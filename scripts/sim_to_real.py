@@ -187,8 +187,15 @@ def _plot(rows: list[dict], out: Path) -> None:
                                                                                         "jetson-agx-orin"),
              ("twin", "ground-truth", "live"), ("twin", "lidar", "live")]
     labels = ["kinematic", "twin GT, Jetson", "twin LiDAR, Jetson", "twin GT, live", "twin LiDAR, live"]
-    fig, axes = plt.subplots(len(visis), len(pols), figsize=(3.6 * len(pols), 3.2 * len(visis)), squeeze=False,
-                             sharey=True)
+    present = [i for i, (world, perc, prof) in enumerate(conds)
+               if any(r["world"].startswith(world) and r["perception"] == perc and r["latency_profile"] == prof
+                      for r in rows)]
+    conds, labels = [conds[i] for i in present], [labels[i] for i in present]
+    # Near-perfect cells (hundreds of episodes at 0.98-1.00) are unreadable on a 0-1 axis: start near the lowest.
+    low = min((float(r["success_ci_low"]) for r in rows), default=0.0)
+    y0 = 0.0 if low < 0.6 else max(0.0, np.floor((low - 0.05) * 20) / 20)
+    fig, axes = plt.subplots(len(visis), len(pols), figsize=(max(3.6 * len(pols), 7.0), 3.2 * len(visis)),
+                             squeeze=False, sharey=True)
     for ax, (pol, vis) in zip(axes.ravel(), [(p, v) for v in visis for p in pols], strict=True):
         humans = sorted({r["humans"] for r in rows if r["policy"] == pol})
         width = 0.8 / len(conds)
@@ -204,14 +211,14 @@ def _plot(rows: list[dict], out: Path) -> None:
             ax.bar(x, ys, width, yerr=[los, his], capsize=2, label=label)
         ax.set_xticks(np.arange(len(humans)), [f"{h} humans" for h in humans])
         ax.set_title(f"{pol}, robot {vis}", fontsize=10)
-        ax.set_ylim(0, 1.05)
+        ax.set_ylim(y0, 1.01 if y0 > 0 else 1.05)
         ax.grid(axis="y", alpha=0.3)
     for row in axes:
         row[0].set_ylabel("success (95% interval)")
     axes[0][-1].legend(fontsize=7, loc="lower left")
     counts = sorted({(r["humans"], r["episodes"]) for r in rows})
     per = ", ".join(f"{e} at {h} humans" for h, e in counts)
-    fig.suptitle(f"Sim-to-real on the same scenes: kinematic world vs MuJoCo twin (rollers); episodes per bar: {per}",
+    fig.suptitle(f"Sim-to-real on the same scenes: kinematic world vs MuJoCo twin (rollers)\nepisodes per bar: {per}",
                  fontsize=10)
     fig.tight_layout()
     fig.savefig(out.with_suffix(".png"), dpi=120)
@@ -348,6 +355,8 @@ def main() -> None:
     parser.add_argument("--perception", nargs="+", default=["ground-truth", "lidar"])
     parser.add_argument("--profiles", nargs="+", default=["jetson-agx-orin", "live"])
     parser.add_argument("--out", type=Path, default=Path("results/validate/sim_to_real"))
+    parser.add_argument("--plot-csv", nargs="+", type=Path, default=None, metavar="CSV",
+                        help="Run nothing: plot the rows of these report CSVs (e.g. two runs' tables) into --out.")
     parser.add_argument("--collect", action="store_true",
                         help="Run nothing: tabulate and plot the finished cells found under --work.")
     parser.add_argument("--episodes-for", nargs="*", default=[], metavar="HUMANS=EPISODES",
@@ -367,6 +376,15 @@ def main() -> None:
     args = parser.parse_args()
     if args.cmd == "explain":
         explain(args)
+        return
+    if args.plot_csv:
+        rows = []
+        for path in args.plot_csv:
+            for r in csv.DictReader(open(path)):
+                rows.append({**r, "humans": int(r["humans"]), "episodes": int(r["episodes"]),
+                             **{k: float(r[k]) for k in ("success", "success_ci_low", "success_ci_high")}})
+        _plot(rows, args.out)
+        print(f"wrote {args.out.with_suffix('.png')}")
         return
     args.visibility = [v == "visible" for v in args.visibility]
     args.episodes_for = {int(h): int(e) for h, e in (item.split("=") for item in args.episodes_for)}
