@@ -62,7 +62,11 @@ def _kill_at_random_point(policy: str, out, sig: int, rng: np.random.Generator, 
         proc.send_signal(sig)
     output = proc.communicate(timeout=60)[0].decode()
     if sig == signal.SIGINT and proc.returncode == 130:
-        assert "--resume" in output and "Traceback" not in output
+        assert "Traceback" not in output
+        # Interrupted mid-run: the command says how to continue. Interrupted after the run folder was
+        # finished (summary.json written, e.g. while the table prints), typer exits 130 quietly and there is
+        # nothing to resume.
+        assert "--resume" in output or (out / "summary.json").exists(), output
     return proc.returncode
 
 
