@@ -230,7 +230,7 @@ def rename_checkpoint(source: str | os.PathLike, target: str | os.PathLike, *, p
     tmp.write_text(json.dumps(out, indent=2, sort_keys=False) + "\n")
     os.replace(tmp, new_meta_path)
     meta_path.unlink()
-    load_checkpoint(target)
+    read_metadata(target)  # the new JSON's protection record holds (the weights were moved, not rewritten)
     return new_meta_path
 
 

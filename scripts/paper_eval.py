@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import json
 import sys
 import time
@@ -62,7 +63,9 @@ def teacher_run_dir() -> Path:
     return ROOT / "runs" / "distill" / sha[:12]
 
 
+@functools.cache
 def load(label: str):
+    """The policy of a label, built once per process (every cell and the episode cache's weights tag reuse it)."""
     from policies.base import make_policy
 
     if label in ONE_STEP:

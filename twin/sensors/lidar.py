@@ -195,7 +195,7 @@ class Lidar:
         vec = _beam_directions(self._cos, self._sin, rot, wz * cfg.time_increment_s)
         geom, dist = self._geom, self._dist
         # Chunk k of the beams is cast from where the sensor was at the chunk's middle beam.
-        pnts = origin + (np.outer(self._dt_chunk, lin) if cfg.model_skew else 0.0 * self._dt_chunk[:, None])
+        pnts = origin + self._dt_chunk[:, None] * lin if cfg.model_skew else np.tile(origin, (len(self._dt_chunk), 1))
         if self._rays is not None:
             self._rays.sync(data)
             self._rays.cast(pnts, vec, self._bounds, geom, dist, cfg.range_max_m)

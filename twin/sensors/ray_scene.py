@@ -73,6 +73,8 @@ class RayScene:
         self.data = mujoco.MjData(self.model)
         #: Source-model geom id of each geom of the ray scene.
         self.source_geom = np.asarray(geom_ids, dtype=np.int64)
+        # source_ids as one lookup: entry 0 is "no hit" (-1), entry i + 1 is ray-scene geom i.
+        self._source_lut = np.concatenate([[-1], self.source_geom]).astype(np.int32)
 
     @classmethod
     def build(cls, source: mujoco.MjModel, geomgroup: np.ndarray) -> RayScene | None:
@@ -105,7 +107,7 @@ class RayScene:
 
     def source_ids(self, geom: np.ndarray) -> np.ndarray:
         """Source-model geom ids of ray-scene ids `geom` (-1 stays -1)."""
-        return np.where(geom >= 0, self.source_geom[np.maximum(geom, 0)], -1).astype(np.int32)
+        return self._source_lut[geom + 1]
 
 
 @njit(cache=True)
