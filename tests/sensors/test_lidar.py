@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from twin.crowd.scenarios import Scenario
-from twin.sensors.lidar import Lidar, LidarConfig, LidarNoise, apply_noise
+from twin.sensors.lidar import Lidar, LidarConfig, LidarNoise, apply_noise, dropout_beams
 from twin.world.arena import ArenaConfig
 from twin.world.scene import SceneConfig
 from twin.world.twin_world import TwinWorld, TwinWorldConfig
@@ -85,6 +85,24 @@ def test_noise_statistics_match_their_settings():
     assert good.mean() == pytest.approx(5.0, abs=3 * 0.02 / math.sqrt(n))
     assert good.std() == pytest.approx(math.sqrt(0.02**2 + 0.001**2 / 12), rel=0.02)
     assert np.allclose(good * 1000, np.round(good * 1000), atol=1e-3)  # whole millimetres (float32)
+
+
+@pytest.mark.parametrize("prob", [0.005, 0.2, 1.0])
+def test_dropout_is_independent_per_beam_misses_included(prob):
+    """Dropouts drawn as geometric gaps: the per-beam rate, no dependence between neighbours, misses drop too."""
+    n, scans = 1081, 400
+    truth = np.where(np.arange(n) % 2 == 0, 4.0, np.inf)  # every other beam a miss
+    cfg = LidarConfig(noise=LidarNoise(range_std_m=0.0, range_quantum_m=0.0, dropout_prob=prob, mixed_pixel_prob=0.0))
+    rng = np.random.default_rng(4)
+    dropped = np.array([np.isnan(apply_noise(truth, cfg, rng)) for _ in range(scans)])
+    sd = math.sqrt(prob * (1 - prob) / (n * scans / 2))
+    assert dropped[:, 0::2].mean() == pytest.approx(prob, abs=4 * sd + 1e-12)  # hits
+    assert dropped[:, 1::2].mean() == pytest.approx(prob, abs=4 * sd + 1e-12)  # misses
+    if prob < 1.0:  # a dropout says nothing about the next beam
+        after = dropped[:, 1:][dropped[:, :-1]]
+        assert after.mean() == pytest.approx(prob, abs=4 * math.sqrt(prob * (1 - prob) / after.size))
+    np.testing.assert_array_equal(dropout_beams(n, prob, np.random.default_rng(9)),
+                                  dropout_beams(n, prob, np.random.default_rng(9)))
 
 
 def test_mixed_pixels_fall_between_the_two_surfaces():

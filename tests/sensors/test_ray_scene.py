@@ -8,7 +8,7 @@ import pytest
 from test_lidar import world_with
 
 from twin.contracts import Command
-from twin.sensors.lidar import Lidar, LidarConfig, _beam_directions
+from twin.sensors.lidar import Lidar, LidarConfig, LidarNoise, _beam_directions
 from twin.sensors.ray_scene import RayScene, ray_visible_geoms
 from twin.world.layers import LIDAR_GEOMGROUP, ROVER_GROUPS
 
@@ -58,3 +58,43 @@ def test_beam_directions_turn_each_beam_back_by_its_own_yaw():
     vec = _beam_directions(np.cos(angles), np.sin(angles), rot, step)
     yaw = 0.3 + angles - step * (len(angles) - 1 - np.arange(len(angles)))
     np.testing.assert_allclose(vec, np.stack([np.cos(yaw), np.sin(yaw), np.zeros_like(yaw)], 1), atol=1e-12)
+
+
+def _shapes_scene(tilt_deg: float, seed: int) -> mujoco.MjModel:
+    """A sensor site tilted by `tilt_deg` above a floor, amid randomly placed and oriented geoms of every
+    primitive type (lying capsules and cylinders, turned boxes, ellipsoids, spheres), some very close."""
+    rng = np.random.default_rng(seed)
+    parts = []
+    for k in range(30):
+        kind = ["capsule", "cylinder", "box", "ellipsoid", "sphere"][k % 5]
+        near = k % 7 == 0  # small and close: a wide sector, the sensor just outside its footprint disk
+        d = rng.uniform(0.45, 0.6) if near else rng.uniform(1.0, 9.0)
+        a = rng.uniform(-math.pi, math.pi)
+        pos = (d * math.cos(a), d * math.sin(a), rng.uniform(0.0, 0.9))
+        euler = " ".join(f"{x:.2f}" for x in rng.uniform(-180.0, 180.0, 3))
+        size = " ".join(f"{x:.3f}" for x in rng.uniform(0.05, 0.14 if near else 0.6, 3))
+        parts.append(f'<geom type="{kind}" size="{size}" pos="{pos[0]:.3f} {pos[1]:.3f} {pos[2]:.3f}" euler="{euler}"/>')
+    return mujoco.MjModel.from_xml_string(f"""<mujoco><compiler angle="degree"/><option timestep="0.005"/>
+        <worldbody><geom type="plane" size="0 0 1"/>
+        <body name="rover" pos="0 0 0.4" euler="{tilt_deg} {0.5 * tilt_deg} 0"><site name="lidar"/></body>
+        {"".join(parts)}</worldbody></mujoco>""")
+
+
+@pytest.mark.parametrize("tilt_deg, seed", [(0.0, 0), (0.0, 1), (1.5, 2), (4.0, 3), (30.0, 4)])
+def test_culling_keeps_every_hit_for_any_shape_and_orientation_and_a_tilted_sensor_on_the_floor(tilt_deg, seed):
+    model = _shapes_scene(tilt_deg, seed)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    cfg = dict(site="lidar", noise=LidarNoise.off())
+    fast = Lidar(model, data, LidarConfig(**cfg), rng=np.random.default_rng(0))
+    full = Lidar(model, data, LidarConfig(ray_scene=False, **cfg), rng=np.random.default_rng(0))
+    a, b = fast.scan(), full.scan()
+    np.testing.assert_array_equal(fast.true_geom, full.true_geom)
+    np.testing.assert_array_equal(fast.true_ranges, full.true_ranges)
+    np.testing.assert_array_equal(a.ranges, b.ranges)
+    floor_hits = int(np.sum(full.true_geom == 0))
+    if tilt_deg >= 1.5:  # tilted beams meet the floor within 20 m (at 0.4 / sin(tilt)): the plane was cast
+        assert floor_hits > 20
+    else:  # a level sensor never meets the floor: the plane was culled, and nothing was lost
+        assert floor_hits == 0
+    assert int(np.sum(full.true_geom > 0)) > 100  # the shapes were hit

@@ -32,9 +32,11 @@ unoccluded share of its angular width.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 from scipy.optimize import linear_sum_assignment
 
 from twin.contracts import Tracks
@@ -64,16 +66,33 @@ def visible_fraction(
     `true_geom`: (n,) geom id hit by each beam; `ped_geom`: (N,) each pedestrian's geom id;
     `ped_pos_sensor`: (N, 2) centres in the sensor frame. Outside the field of view counts as hidden.
     """
-    d = np.hypot(ped_pos_sensor[:, 0], ped_pos_sensor[:, 1])
-    half = np.arcsin(np.clip(ped_radius / np.maximum(d, 1e-9), 0.0, 1.0))
-    # Beams the full, unoccluded silhouette spans; beams outside the field of view never hit, so
-    # a pedestrian half outside it counts half hidden.
-    expected = np.maximum(2.0 * half / angle_increment, 1.0)
-    lookup = np.full(int(max(true_geom.max(initial=-1), ped_geom.max(initial=-1))) + 2, -1)
-    lookup[ped_geom] = np.arange(len(ped_geom))
-    who = lookup[np.where(true_geom >= 0, true_geom, -1)]
-    hits = np.bincount(who[who >= 0], minlength=len(ped_geom)).astype(np.float64)
-    return np.clip(hits / expected, 0.0, 1.0)
+    return _visible_fraction(np.ascontiguousarray(true_geom, np.int64), float(angle_increment),
+                             np.ascontiguousarray(ped_geom, np.int64), np.ascontiguousarray(ped_pos_sensor, np.float64),
+                             float(ped_radius))
+
+
+@njit(cache=True)
+def _visible_fraction(true_geom, angle_increment, ped_geom, ped_pos_sensor, ped_radius):
+    n = ped_geom.shape[0]
+    top = -1
+    for g in ped_geom:
+        top = max(top, g)
+    who = np.full(top + 2, -1, np.int64)  # geom id -> pedestrian index
+    for i in range(n):
+        who[ped_geom[i]] = i
+    hits = np.zeros(n)
+    for g in true_geom:
+        if 0 <= g <= top and who[g] >= 0:
+            hits[who[g]] += 1.0
+    out = np.empty(n)
+    for i in range(n):
+        d = math.hypot(ped_pos_sensor[i, 0], ped_pos_sensor[i, 1])
+        half = math.asin(min(max(ped_radius / max(d, 1e-9), 0.0), 1.0))
+        # Beams the full, unoccluded silhouette spans; beams outside the field of view never hit, so
+        # a pedestrian half outside it counts half hidden.
+        expected = max(2.0 * half / angle_increment, 1.0)
+        out[i] = min(max(hits[i] / expected, 0.0), 1.0)
+    return out
 
 
 def _match(a: np.ndarray, b: np.ndarray, max_dist: float) -> tuple[np.ndarray, np.ndarray]:
@@ -83,15 +102,66 @@ def _match(a: np.ndarray, b: np.ndarray, max_dist: float) -> tuple[np.ndarray, n
     `max_dist`, the usual case at 0.3-0.5 m), the assignment is those pairs and the Hungarian call is skipped.
     """
     if len(a) == 0 or len(b) == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    d = np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1])
-    gated = d <= max_dist
-    if gated.sum(axis=1).max() <= 1 and gated.sum(axis=0).max() <= 1:
-        r, c = np.nonzero(gated)
-        return r.astype(np.int64), c.astype(np.int64)
-    r, c = linear_sum_assignment(np.where(gated, d, 1e6))
+        return _NO_PAIRS, _NO_PAIRS
+    r, c, d = _gated_pairs(np.ascontiguousarray(a, np.float64), np.ascontiguousarray(b, np.float64), max_dist)
+    if d is None:
+        return r, c
+    r, c = linear_sum_assignment(d)
     ok = d[r, c] <= max_dist
     return r[ok], c[ok]
+
+
+_NO_PAIRS = np.zeros(0, np.int64)
+
+
+def _gated_pairs(a, b, max_dist):
+    """The pairs within `max_dist` and None when none competes; else empty pairs and the cost matrix (distance
+    where gated, 1e6 elsewhere) for the Hungarian method."""
+    r, c, conflict, d = _gated_pairs_kernel(a, b, max_dist)
+    return (r, c, None) if not conflict else (r, c, d)
+
+
+@njit(cache=True)
+def _gated_pairs_kernel(a, b, max_dist):
+    n, m = a.shape[0], b.shape[0]
+    d = np.empty((n, m))
+    row_hits = np.zeros(n, np.int64)
+    col_hits = np.zeros(m, np.int64)
+    conflict = False
+    for i in range(n):
+        for j in range(m):
+            dij = math.hypot(a[i, 0] - b[j, 0], a[i, 1] - b[j, 1])
+            d[i, j] = dij
+            if dij <= max_dist:
+                row_hits[i] += 1
+                col_hits[j] += 1
+                if row_hits[i] > 1 or col_hits[j] > 1:
+                    conflict = True
+    k = 0
+    if conflict:
+        for i in range(n):
+            for j in range(m):
+                if d[i, j] > max_dist:
+                    d[i, j] = 1e6
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), True, d
+    r = np.empty(n, np.int64)
+    c = np.empty(n, np.int64)
+    for i in range(n):
+        if row_hits[i]:
+            for j in range(m):
+                if d[i, j] <= max_dist:
+                    r[k], c[k] = i, j
+                    k += 1
+    return r[:k], c[:k], False, d
+
+
+@njit(cache=True)
+def _within(pos: np.ndarray, centre_x: float, centre_y: float, radius: float) -> np.ndarray:
+    """(n,) whether each row of `pos` lies within `radius` of the centre."""
+    out = np.empty(pos.shape[0], np.bool_)
+    for i in range(pos.shape[0]):
+        out[i] = math.hypot(pos[i, 0] - centre_x, pos[i, 1] - centre_y) <= radius
+    return out
 
 
 @dataclass
@@ -115,42 +185,48 @@ class PerceptionMetrics:
             visible_fraction: np.ndarray, tracks: Tracks, gt_pos_world: np.ndarray, gt_vel_world: np.ndarray,
             robot_pos_world: np.ndarray) -> None:
         cfg, n = self.config, self.counts
-        near = np.hypot(gt_pos_robot[:, 0], gt_pos_robot[:, 1]) <= cfg.near_m
+        det_pos_robot = np.ascontiguousarray(det_pos_robot, np.float64)
+        gt_pos_robot = np.ascontiguousarray(gt_pos_robot, np.float64)
+        near = _within(gt_pos_robot, 0.0, 0.0, cfg.near_m)
         eligible = near & (visible_fraction >= cfg.min_visible_fraction)
         di, gi = _match(det_pos_robot, gt_pos_robot, cfg.match_dist_m)
-        det_near = np.hypot(det_pos_robot[:, 0], det_pos_robot[:, 1]) <= cfg.near_m
-        n["eligible"] += int(eligible.sum())
-        n["eligible_matched"] += int(eligible[gi].sum())
+        det_near = _within(det_pos_robot, 0.0, 0.0, cfg.near_m)
+        n["eligible"] += int(np.count_nonzero(eligible))
+        n["eligible_matched"] += int(np.count_nonzero(eligible[gi]))
         n["gt"] += len(gt_pos_robot)
         n["gt_matched"] += len(gi)
-        n["det_near"] += int(det_near.sum())
-        n["det_near_matched"] += int(det_near[di].sum())
+        n["det_near"] += int(np.count_nonzero(det_near))
+        n["det_near_matched"] += int(np.count_nonzero(det_near[di]))
 
         conf = np.flatnonzero(tracks.confirmed)
         t_pos, t_vel = tracks.pos_world[conf], tracks.vel_world[conf]
-        ti, gj = self._track_pairs(tracks.ids[conf], t_pos, gt_pos_world)
+        conf_ids = tracks.ids[conf]
+        ti, gj = self._track_pairs(conf_ids, t_pos, gt_pos_world)
         self.sums["track_s"] += len(conf) * dt_s
         err = t_pos[ti] - gt_pos_world[gj]
-        self.sums["pos_se"] += float((err ** 2).sum())
+        self.sums["pos_se"] += float(np.einsum("ij,ij->", err, err))
         n["pos_n"] += len(ti)
         old = tracks.age_s[conf][ti] >= cfg.min_track_age_s
-        verr = t_vel[ti][old] - gt_vel_world[gj][old]
-        self.sums["vel_se"] += float((verr ** 2).sum())
-        n["vel_n"] += int(old.sum())
-        ids = tracks.ids[conf][ti]
-        for g, tid in zip(gj.tolist(), ids.tolist(), strict=True):
-            last = self._last_id.get(g)
+        verr = (t_vel[ti] - gt_vel_world[gj])[old]
+        self.sums["vel_se"] += float(np.einsum("ij,ij->", verr, verr))
+        n["vel_n"] += int(np.count_nonzero(old))
+        gl, ids = gj.tolist(), conf_ids[ti].tolist()
+        last_id = self._last_id
+        for g, tid in zip(gl, ids, strict=True):
+            last = last_id.get(g)
             if last is not None and last != tid:
                 n["id_switches"] += 1
-            self._last_id[g] = tid
-        self._prev_pairs = dict(zip(gj.tolist(), ids.tolist(), strict=True))
+            last_id[g] = tid
+        self._prev_pairs = dict(zip(gl, ids, strict=True))
         matched_gt = np.zeros(len(gt_pos_world), bool)
         matched_gt[gj] = True
-        n["fn"] += int((eligible & ~matched_gt).sum())
+        n["fn"] += int(np.count_nonzero(eligible & ~matched_gt))
         unmatched = np.ones(len(conf), bool)
         unmatched[ti] = False
-        track_near = np.hypot(*(t_pos - robot_pos_world[:2]).T) <= cfg.near_m if len(conf) else np.zeros(0, bool)
-        n["fp"] += int((unmatched & track_near).sum())
+        if len(conf):
+            track_near = _within(np.ascontiguousarray(t_pos, np.float64), float(robot_pos_world[0]),
+                                 float(robot_pos_world[1]), cfg.near_m)
+            n["fp"] += int(np.count_nonzero(unmatched & track_near))
 
     def _track_pairs(self, ids: np.ndarray, t_pos: np.ndarray, gt_pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """CLEAR-MOT correspondence: last scan's pairs are kept while still within the threshold,
@@ -158,12 +234,15 @@ class PerceptionMetrics:
         thr = self.config.track_match_dist_m
         keep_t, keep_g = [], []
         if self._prev_pairs and len(ids):
-            row = {int(tid): i for i, tid in enumerate(ids.tolist())}
+            row = {tid: i for i, tid in enumerate(ids.tolist())}
+            tp, gp = t_pos.tolist(), gt_pos.tolist()
             for g, tid in self._prev_pairs.items():
                 i = row.get(tid)
-                if i is not None and g < len(gt_pos) and np.hypot(*(t_pos[i] - gt_pos[g])) <= thr:
+                if i is not None and g < len(gp) and math.hypot(tp[i][0] - gp[g][0], tp[i][1] - gp[g][1]) <= thr:
                     keep_t.append(i)
                     keep_g.append(g)
+        if not keep_t:
+            return _match(t_pos, gt_pos, thr)
         free_t, free_g = np.ones(len(t_pos), bool), np.ones(len(gt_pos), bool)
         free_t[keep_t] = False
         free_g[keep_g] = False

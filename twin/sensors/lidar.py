@@ -70,6 +70,10 @@ from twin.validation import (
 from twin.world.layers import LIDAR_GEOMGROUP
 
 
+#: Beams per culling chunk of the ray scene (about 34 degrees): where a scan's cost levels off at 20 pedestrians.
+CULL_CHUNK_BEAMS = 135
+
+
 @dataclass(frozen=True, kw_only=True)
 class LidarNoise:
     """The noise model (see the module docstring for each part's source); zeros turn a part off."""
@@ -172,9 +176,17 @@ class Lidar:
         #: Beams bounds[k]:bounds[k + 1] form chunk k; _dt_chunk[k] is the time of its middle beam.
         self._bounds = np.array([int(c[0]) for c in chunks] + [n], dtype=np.int64)
         self._dt_chunk = np.array([self._dt_beam[(int(c[0]) + int(c[-1])) // 2] for c in chunks])
+        # The ray scene culls per narrower chunk (``twin.sensors.ray_scene``): each skew chunk split into
+        # parts of about CULL_CHUNK_BEAMS, cast from its skew chunk's origin, so the hits do not change.
+        parts = [np.array_split(c, max(1, round(len(c) / CULL_CHUNK_BEAMS))) for c in chunks]
+        self._cast_bounds = np.array([int(q[0]) for qs in parts for q in qs] + [n], dtype=np.int64)
+        self._dt_cast = self._dt_chunk[[k for k, qs in enumerate(parts) for _ in qs]]
         self._geom = np.zeros(n, np.int32)
         self._dist = np.zeros(n)
         self._rays = RayScene.build(model, LIDAR_GEOMGROUP) if config.ray_scene else None
+        # Cast ids -> model geom ids, entry 0 for "no hit": the ray scene's own table, or the identity.
+        self._id_lut = (self._rays.source_lut if self._rays is not None
+                        else np.arange(-1, model.ngeom, dtype=np.int32))
         self._vel = np.zeros(6)
         #: Noise-free geom id of each beam's hit (-1: none) in the last scan: ground truth for metrics only.
         self.true_geom = np.full(n, -1, np.int32)
@@ -195,22 +207,22 @@ class Lidar:
         vec = _beam_directions(self._cos, self._sin, rot, wz * cfg.time_increment_s)
         geom, dist = self._geom, self._dist
         # Chunk k of the beams is cast from where the sensor was at the chunk's middle beam.
-        pnts = origin + self._dt_chunk[:, None] * lin if cfg.model_skew else np.tile(origin, (len(self._dt_chunk), 1))
         if self._rays is not None:
+            # Each culling chunk is cast from its skew chunk's origin.
+            pnts = origin + self._dt_cast[:, None] * lin if cfg.model_skew else np.tile(origin, (len(self._dt_cast), 1))
             self._rays.sync(data)
-            self._rays.cast(pnts, vec, self._bounds, geom, dist, cfg.range_max_m)
+            self._rays.cast(pnts, vec, self._cast_bounds, geom, dist, cfg.range_max_m)
         else:
+            pnts = origin + self._dt_chunk[:, None] * lin if cfg.model_skew else np.tile(origin, (len(self._dt_chunk), 1))
             flat = vec.reshape(-1)
             for k in range(len(self._bounds) - 1):
                 i0, i1 = int(self._bounds[k]), int(self._bounds[k + 1])
                 mujoco.mj_multiRay(model, data, pnts[k], flat[3 * i0:3 * i1], LIDAR_GEOMGROUP, 1, -1, geom[i0:i1],
                                    dist[i0:i1], None, i1 - i0, cfg.range_max_m)
-        hit = (geom >= 0) & (dist <= cfg.range_max_m)
-        truth = np.where(hit, dist, np.inf)
-        ids = self._rays.source_ids(geom) if self._rays is not None else geom
-        self.true_geom = np.where(hit, ids, -1).astype(np.int32)
-        self.true_ranges = truth
-        ranges = apply_noise(truth, cfg, self.rng)
+        noise = cfg.noise
+        jump = noise.mixed_pixel_jump_m if noise.mixed_pixel_prob > 0.0 else math.inf
+        self.true_ranges, self.true_geom, edges, hits = _scan_truth(geom, dist, cfg.range_max_m, self._id_lut, jump)
+        ranges = _noisy(self.true_ranges, edges, hits, cfg, self.rng)
         return LaserScan(
             stamp=float(data.time) + float(self._dt_beam[0]), angle_min=self.angle_min,
             angle_increment=self.angle_increment, time_increment=cfg.time_increment_s, scan_time=cfg.period_s,
@@ -221,17 +233,83 @@ class Lidar:
 def apply_noise(true_ranges: np.ndarray, config: LidarConfig, rng: np.random.Generator) -> np.ndarray:
     """Noisy float32 ranges from noise-free ones (inf = nothing within range_max); see the module docstring.
 
-    The draws come from `rng` in numpy (one normal and four uniforms per beam, where needed); a
-    compiled kernel applies them.
+    The draws come from `rng` in numpy, only where a part of the model can act: three uniforms per
+    range edge (mixed pixel or not, which side, where between), one normal per beam that hit
+    something, and the dropped beams as geometric gaps between them (exactly independent per-beam
+    dropout, in a handful of draws instead of one per beam). A compiled kernel applies them.
     """
     noise = config.noise
     truth = np.ascontiguousarray(true_ranges, dtype=np.float64)
-    n = truth.shape[0]
-    normal = rng.standard_normal(n) if noise.range_std_m > 0.0 else np.zeros(0)
-    uniform = rng.random((n, 4)) if (noise.dropout_prob > 0.0 or noise.mixed_pixel_prob > 0.0) else np.zeros((0, 4))
+    edges, hits = _edges_and_hits(truth, noise.mixed_pixel_jump_m if noise.mixed_pixel_prob > 0.0 else math.inf)
+    return _noisy(truth, edges, hits, config, rng)
+
+
+def _noisy(truth: np.ndarray, edges: np.ndarray, hits: int, config: LidarConfig, rng: np.random.Generator):
+    """apply_noise given the range edges and the hit count of `truth` (float64, contiguous)."""
+    noise = config.noise
+    mix = rng.random((len(edges), 3)) if len(edges) else _NO_MIX
+    normal = rng.standard_normal(hits) if noise.range_std_m > 0.0 and hits else _NO_DRAWS
+    dropped = dropout_beams(truth.shape[0], noise.dropout_prob, rng)
     miss = config.range_max_m if config.miss_value == "max" else np.inf
-    return _noise_kernel(truth, noise.range_std_m, noise.range_quantum_m, noise.dropout_prob, noise.mixed_pixel_prob,
-                         noise.mixed_pixel_jump_m, miss, normal, uniform)
+    return _noise_kernel(truth, noise.range_std_m, noise.range_quantum_m, noise.mixed_pixel_prob, edges, mix,
+                         normal, dropped, miss)
+
+
+_NO_MIX = np.zeros((0, 3))
+_NO_DRAWS = np.zeros(0)
+
+
+def dropout_beams(n: int, prob: float, rng: np.random.Generator) -> np.ndarray:
+    """Sorted indices of the beams (of `n`) that drop out, each independently with `prob`.
+
+    Drawn as geometric gaps between dropouts (the number of beams up to the next one), in blocks
+    sized for about twice the expected count.
+    """
+    if prob <= 0.0 or n == 0:
+        return np.zeros(0, np.int64)
+    block = int(2.0 * n * prob) + 16
+    at = np.cumsum(rng.geometric(prob, size=block)) - 1
+    while at[-1] < n:
+        at = np.concatenate([at, at[-1] + np.cumsum(rng.geometric(prob, size=block))])
+    return at[:np.searchsorted(at, n)]
+
+
+@njit(cache=True)
+def _edges_and_hits(truth, jump):
+    """Indices i where beams i and i + 1 both hit and differ by more than `jump` (ascending), and the
+    number of beams that hit anything."""
+    n = truth.shape[0]
+    edges = np.empty(max(n - 1, 0), np.int64)
+    k = 0
+    hits = 0
+    for i in range(n):
+        a = truth[i]
+        if math.isfinite(a):
+            hits += 1
+            if i + 1 < n:
+                b = truth[i + 1]
+                if math.isfinite(b) and abs(b - a) > jump:
+                    edges[k] = i
+                    k += 1
+    return edges[:k], hits
+
+
+@njit(cache=True)
+def _scan_truth(geom, dist, cutoff, lut, jump):
+    """The noise-free scan from mj_multiRay's output: ranges (inf: no hit within `cutoff`), model geom ids
+    (-1: none; `lut[cast id + 1]`), and ``_edges_and_hits`` of the ranges."""
+    n = geom.shape[0]
+    truth = np.empty(n)
+    ids = np.empty(n, np.int32)
+    for i in range(n):
+        if geom[i] >= 0 and dist[i] <= cutoff:
+            truth[i] = dist[i]
+            ids[i] = lut[geom[i] + 1]
+        else:
+            truth[i] = np.inf
+            ids[i] = -1
+    edges, hits = _edges_and_hits(truth, jump)
+    return truth, ids, edges, hits
 
 
 @njit(cache=True)
@@ -254,28 +332,31 @@ def _beam_directions(cos_a, sin_a, rot, yaw_step):
 
 
 @njit(cache=True)
-def _noise_kernel(truth, std, quantum, drop_p, mix_p, jump, miss_value, normal, uniform):
+def _noise_kernel(truth, std, quantum, mix_p, edges, mix, normal, dropped, miss_value):
     n = truth.shape[0]
     r = truth.copy()
-    if mix_p > 0.0:
-        # Mixed pixels, from the noise-free neighbours: u0 decides, u1 picks the side, u2 the mix.
-        for i in range(n - 1):
+    # Mixed pixels, from the noise-free neighbours, edge by edge: mix[k, 0] decides, [k, 1] picks the side,
+    # [k, 2] the mix.
+    for k in range(edges.shape[0]):
+        i = edges[k]
+        if mix[k, 0] < mix_p:
             a, b = truth[i], truth[i + 1]
-            if math.isfinite(a) and math.isfinite(b) and abs(b - a) > jump and uniform[i, 0] < mix_p:
-                j = i + 1 if uniform[i, 1] < 0.5 else i
-                r[j] = a + uniform[i, 2] * (b - a)
+            j = i + 1 if mix[k, 1] < 0.5 else i
+            r[j] = a + mix[k, 2] * (b - a)
     out = np.empty(n, np.float32)
+    h = 0
     for i in range(n):
         if not math.isfinite(truth[i]):
             v = miss_value
         else:
             v = r[i]
             if std > 0.0:
-                v += std * normal[i]
+                v += std * normal[h]
+            h += 1
             if quantum > 0.0:
                 v = np.round(v / quantum) * quantum
             v = max(v, 0.0)
-        if drop_p > 0.0 and uniform[i, 3] < drop_p:
-            v = np.nan
         out[i] = v
+    for k in range(dropped.shape[0]):
+        out[dropped[k]] = np.nan
     return out

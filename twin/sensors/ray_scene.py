@@ -10,13 +10,20 @@ geoms are identical to casting in the full model (``tests/sensors/test_ray_scene
 for bit on moving scenes).
 
 Inside the ray scene each ray is still tested against every geom (about 6 ns a pair), so
-:meth:`RayScene.cast` also culls per chunk of beams: a geom whose bounding sphere (``geom_rbound``
-about ``geom_xpos``) lies outside the chunk's azimuth sector cannot be hit by any of its beams
-(the horizontal projection of a ray that hits a sphere hits the sphere's projected disk), so it is
-moved to an excluded geom group for that chunk's ``mj_multiRay`` call (about 0.5 ns a pair).
-Planes (unbounded), geoms whose sphere contains the sensor, and chunks whose beams are far from
-horizontal (the sensor tilted by more than 25 degrees) are never culled. At 20 pedestrians a scan
-costs 0.09 ms against 0.17 ms unculled and 0.37 ms in the full model.
+:meth:`RayScene.cast` also culls per chunk of beams: a geom whose horizontal footprint lies outside
+the chunk's azimuth sector cannot be hit by any of its beams (a hit point lies in the geom, so its
+projection on the ground plane lies in the geom's projection and on the ray's projection, which
+leaves the sensor at the beam's azimuth), and it is moved to an excluded geom group for that chunk's
+``mj_multiRay`` call (about 0.5 ns a pair). The footprint is bounded by a disk about the projected
+centre whose radius comes from the geom's shape and current orientation (:func:`_footprint_radius`:
+a standing capsule's is its own radius, 0.3 m for a pedestrian, where its bounding sphere
+``geom_rbound`` is 1.2 m wide); never more than ``geom_rbound``. A plane (unbounded) is culled only
+when no beam of the chunk meets it within range (a level sensor above the floor); geoms whose
+disk contains the sensor and chunks whose beams are far from horizontal (the sensor tilted by more
+than 25 degrees) are never culled. The chunks are narrower than the LiDAR's skew chunks (each
+cast from its skew chunk's origin, so the hits are unchanged): about 34 beams (8.5 degrees), where
+the cost per scan levels off. At 20 pedestrians, the rover inside the crowd, a scan's cast costs
+about 0.05 ms, against 0.16 ms with bounding spheres in 4 chunks and 0.21 ms unculled.
 
 Geoms that need assets (mesh, height field, SDF) cannot be copied this way; a scene with such a
 ray-visible geom is cast in the full model (``RayScene.build`` returns None).
@@ -71,10 +78,11 @@ class RayScene:
                 and np.array_equal(self.model.geom_aabb, source.geom_aabb[geom_ids])):
             raise RuntimeError("RayScene: the copied geoms' sizes or bounding boxes differ from the source model's")
         self.data = mujoco.MjData(self.model)
+        self._group = self.model.geom_group  # a view, kept: the bindings build a new one per attribute access
         #: Source-model geom id of each geom of the ray scene.
         self.source_geom = np.asarray(geom_ids, dtype=np.int64)
-        # source_ids as one lookup: entry 0 is "no hit" (-1), entry i + 1 is ray-scene geom i.
-        self._source_lut = np.concatenate([[-1], self.source_geom]).astype(np.int32)
+        #: source_ids as one lookup: entry 0 is "no hit" (-1), entry i + 1 is ray-scene geom i.
+        self.source_lut = np.concatenate([[-1], self.source_geom]).astype(np.int32)
 
     @classmethod
     def build(cls, source: mujoco.MjModel, geomgroup: np.ndarray) -> RayScene | None:
@@ -97,24 +105,76 @@ class RayScene:
         """Cast the (n, 3) beam directions `vec` in chunks: chunk k covers beams ``bounds[k]:bounds[k + 1]``,
         cast from ``pnts[k]``, each against only the geoms that can lie in its sector (module docstring).
         `geom` gets ray-scene ids (see :meth:`source_ids`), `dist` the distances (-1: no hit)."""
-        groups = _sector_groups(self.data.geom_xpos, self.model.geom_rbound, pnts, vec, bounds)
+        groups, any_cast = _sector_groups(self.data.geom_xpos, self.data.geom_xmat, self.model.geom_type,
+                                          self.model.geom_size, self.model.geom_rbound, pnts, vec, bounds, cutoff)
         flat = vec.reshape(-1)
         for k in range(len(bounds) - 1):
             i0, i1 = int(bounds[k]), int(bounds[k + 1])
-            self.model.geom_group[:] = groups[k]
+            if not any_cast[k]:  # nothing can be hit: mj_multiRay's own answer for a miss
+                geom[i0:i1] = -1
+                dist[i0:i1] = -1.0
+                continue
+            self._group[:] = groups[k]
             mujoco.mj_multiRay(self.model, self.data, pnts[k], flat[3 * i0:3 * i1], _CAST_MASK, 1, -1,
                                geom[i0:i1], dist[i0:i1], None, i1 - i0, cutoff)
 
     def source_ids(self, geom: np.ndarray) -> np.ndarray:
         """Source-model geom ids of ray-scene ids `geom` (-1 stays -1)."""
-        return self._source_lut[geom + 1]
+        return self.source_lut[geom + 1]
+
+
+_PLANE, _SPHERE, _CAPSULE, _ELLIPSOID, _CYLINDER, _BOX = (int(mujoco.mjtGeom.mjGEOM_PLANE), int(mujoco.mjtGeom.mjGEOM_SPHERE), int(mujoco.mjtGeom.mjGEOM_CAPSULE),
+                                                int(mujoco.mjtGeom.mjGEOM_ELLIPSOID),
+                                                int(mujoco.mjtGeom.mjGEOM_CYLINDER), int(mujoco.mjtGeom.mjGEOM_BOX))
 
 
 @njit(cache=True)
-def _sector_groups(xpos, rbound, pnts, vec, bounds):
-    """(chunks, ngeom) geom groups: _CAST_GROUP where a geom may be hit by a beam of the chunk, else culled."""
+def _footprint_radius(gtype, size, xmat, rbound):
+    """Radius of a disk about the geom's projected centre that holds its projection on the ground plane.
+
+    `xmat`: the geom's world rotation, row-major (column i is local axis i). A sphere: its radius; a
+    capsule or cylinder of radius r and half-length h along axis a: r + h |a_xy| (the cross-section
+    projects inside radius r, the axis segment to h |a_xy| each way); a box or an ellipsoid (inside its
+    box) with half-sizes s_i: sum_i s_i |column i_xy|. Never more than the bounding sphere `rbound`.
+    """
+    if gtype == _SPHERE:
+        r = size[0]
+    elif gtype == _CAPSULE or gtype == _CYLINDER:
+        r = size[0] + size[1] * math.sqrt(xmat[2] * xmat[2] + xmat[5] * xmat[5])
+    elif gtype == _BOX or gtype == _ELLIPSOID:
+        r = 0.0
+        for i in range(3):
+            r += size[i] * math.sqrt(xmat[i] * xmat[i] + xmat[3 + i] * xmat[3 + i])
+    else:
+        r = rbound
+    return min(r * (1.0 + 1e-9) + 1e-9, rbound)  # a hair of margin for rounding
+
+
+@njit(cache=True)
+def _plane_reachable(xpos, xmat, pnt, vec, i0, i1, cutoff):
+    """Whether a beam i0 <= i < i1 cast from `pnt` can meet the plane (through `xpos`, normal = local z of
+    `xmat`) within `cutoff`: a ray from the plane's front side meets it at h / (-v . n), so never when
+    every beam points away or along it, or meets it beyond `cutoff` (a level sensor above the floor)."""
+    nx, ny, nz = xmat[2], xmat[5], xmat[8]
+    h = (pnt[0] - xpos[0]) * nx + (pnt[1] - xpos[1]) * ny + (pnt[2] - xpos[2]) * nz
+    if h <= 0.0:
+        return True  # behind or on the plane: leave it to mj_multiRay
+    down = 0.0
+    for i in range(i0, i1):
+        down = max(down, -(vec[i, 0] * nx + vec[i, 1] * ny + vec[i, 2] * nz))
+    return down * cutoff >= h * (1.0 - 1e-9)
+
+
+@njit(cache=True)
+def _sector_groups(xpos, xmat, gtype, size, rbound, pnts, vec, bounds, cutoff):
+    """(chunks, ngeom) geom groups: _CAST_GROUP where a geom may be hit by a beam of the chunk, else culled;
+    and (chunks,) whether any geom is cast in the chunk."""
     k, g = len(bounds) - 1, xpos.shape[0]
     out = np.full((k, g), _CULLED_GROUP, np.int32)
+    any_cast = np.zeros(k, np.bool_)
+    radius = np.empty(g)
+    for j in range(g):
+        radius[j] = _footprint_radius(gtype[j], size[j], xmat[j], rbound[j]) if rbound[j] > 0.0 else 0.0
     two_pi = 2.0 * math.pi
     for c in range(k):
         i0, i1 = bounds[c], bounds[c + 1] - 1
@@ -125,6 +185,7 @@ def _sector_groups(xpos, rbound, pnts, vec, bounds):
                 flat = False
         if not flat:
             out[c, :] = _CAST_GROUP
+            any_cast[c] = g > 0
             continue
         a0 = math.atan2(vec[i0, 1], vec[i0, 0])
         a1 = math.atan2(vec[i1, 1], vec[i1, 0])
@@ -133,14 +194,21 @@ def _sector_groups(xpos, rbound, pnts, vec, bounds):
         if (am - a0) % two_pi > width:  # the beams turn clockwise in the world: the sector runs from a1 to a0
             a0, width = a1, (a0 - a1) % two_pi
         for j in range(g):
-            r = rbound[j]
+            if gtype[j] == _PLANE:
+                if _plane_reachable(xpos[j], xmat[j], pnts[c], vec, i0, i1 + 1, cutoff):
+                    out[c, j] = _CAST_GROUP
+                    any_cast[c] = True
+                continue
+            r = radius[j]
             dx, dy = xpos[j, 0] - pnts[c, 0], xpos[j, 1] - pnts[c, 1]
             d = math.sqrt(dx * dx + dy * dy)
-            if r <= 0.0 or d <= r:  # planes (unbounded) and spheres around the sensor
+            if r <= 0.0 or d <= r:  # planes (unbounded) and geoms whose footprint holds the sensor
                 out[c, j] = _CAST_GROUP
+                any_cast[c] = True
                 continue
             half = math.asin(r / d) + _MARGIN_RAD
             rel = (math.atan2(dy, dx) - a0) % two_pi  # the centre's azimuth from the sector's start, [0, 2 pi)
             if rel <= width + half or rel >= two_pi - half:
                 out[c, j] = _CAST_GROUP
-    return out
+                any_cast[c] = True
+    return out, any_cast
