@@ -21,6 +21,9 @@ class WheelOdometry:
     def __init__(self, geometry: MecanumGeometry, encoder: EncoderConfig):
         self.geometry = geometry
         self.encoder = encoder
+        # Forward kinematics per count: rows of the least-squares inverse times radians per count, as floats.
+        fk = forward_kinematics(np.eye(4), geometry).T * encoder.rad_per_count
+        self._fk_rows = tuple(tuple(float(x) for x in row) for row in fk)
         self._pose = np.zeros(3)
         self._vel_robot = np.zeros(3)
         self._last_counts: np.ndarray | None = None
@@ -36,16 +39,15 @@ class WheelOdometry:
         if self._last_counts is None:
             raise RuntimeError("WheelOdometry.update before reset")
         counts = np.asarray(counts, dtype=np.int64)
-        dtheta = (counts - self._last_counts) * self.encoder.rad_per_count
+        c0, c1, c2, c3 = (counts - self._last_counts).tolist()
         self._last_counts = counts.copy()
-        delta = forward_kinematics(dtheta, self.geometry)
-        dx, dy, dyaw = float(delta[0]), float(delta[1]), float(delta[2])
+        dx, dy, dyaw = (a * c0 + b * c1 + c * c2 + d * c3 for a, b, c, d in self._fk_rows)
         yaw_mid = self._pose[2] + 0.5 * dyaw
         c, s = math.cos(yaw_mid), math.sin(yaw_mid)
         self._pose[0] += c * dx - s * dy
         self._pose[1] += s * dx + c * dy
         self._pose[2] = (self._pose[2] + dyaw + math.pi) % (2.0 * math.pi) - math.pi  # wrap to [-pi, pi)
-        self._vel_robot = delta / dt_s
+        self._vel_robot = np.array([dx / dt_s, dy / dt_s, dyaw / dt_s])
         return self._pose.copy()
 
     @property

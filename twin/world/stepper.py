@@ -41,11 +41,12 @@ def compiled_loop():
 
     @numba.njit
     def run(model_ptr, data_ptr, num_steps, angles, noise, state, params, ctrl, warnings, qpos, qacc):
+        """Steps taken; negated when the last of them diverged."""
         for i in range(num_steps):
             encoder_pi_step(angles, noise[i], state, params, ctrl)
             mj_step(model_ptr, data_ptr)
             if warnings.sum() > 0 or not np.isfinite(qacc.sum() + qpos.sum()):
-                return i + 1
+                return -(i + 1)
         return num_steps
 
     return run
@@ -66,7 +67,7 @@ def run_physics(model, data, num_steps, angles, noise, controller, ctrl, compile
             model._address, data._address, num_steps, angles, noise, controller.state, controller.params, ctrl,
             warnings, data.qpos, data.qacc,
         )
-        return done, done < num_steps or warnings.sum() > 0 or not math.isfinite(data.qacc.sum() + data.qpos.sum())
+        return (-done, True) if done < 0 else (done, False)
     for i in range(num_steps):
         controller.step(angles, noise[i], ctrl)
         mujoco.mj_step(model, data)

@@ -17,6 +17,7 @@ import math
 from dataclasses import dataclass, field
 
 import mujoco
+import numba
 import numpy as np
 
 from twin.constants import CROWD_STEP_S
@@ -44,6 +45,18 @@ def _multiple_of(value: float, base: float, name: str) -> int:
     if n is None:
         raise ValueError(f"TwinWorldConfig.{name} ({value} s) must be an integer multiple of physics_dt_s ({base} s)")
     return n
+
+
+@numba.njit(cache=True)
+def _reportable_contacts(geom, reportable):
+    """Indices of the contacts (rows of `geom`, (ncon, 2) geom ids) whose two geoms are both `reportable`."""
+    out = np.empty(geom.shape[0], np.int64)
+    k = 0
+    for i in range(geom.shape[0]):
+        if reportable[geom[i, 0]] and reportable[geom[i, 1]]:
+            out[k] = i
+            k += 1
+    return out[:k]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -155,6 +168,8 @@ class TwinWorld:
         self.geometry = geometry if lever is None else geometry.with_yaw_lever(lever)
         self._ik = wheel_matrix(self.geometry)  # inverse kinematics, cached: it runs every step
         self._default_substeps = config.substeps
+        self._substeps: dict[float, int] = {}  # physics steps per step() duration, computed once each
+        self._no_noise: dict[int, np.ndarray] = {}
         self._crowd_every = config.crowd_substeps
         controller = config.controller
         if controller is None:
@@ -297,17 +312,23 @@ class TwinWorld:
         if self._failure is not None:
             return self._last
         model, data = self.model, self.data
-        self._target = self._ik @ np.array([command.vx, command.vy, command.wz], dtype=np.float64)
-        if not np.all(np.isfinite(self._target)):
+        if not (math.isfinite(command.vx) and math.isfinite(command.vy) and math.isfinite(command.wz)):
             return self._fail(f"non-finite command {command}")
+        self._target = self._ik @ np.array([command.vx, command.vy, command.wz], dtype=np.float64)
         if duration_s is None:
             duration, k = self.config.step_s, self._default_substeps
         else:
             duration = float(duration_s)
-            k = _multiple_of(duration, self.config.scene.physics_dt_s, "step_s")
+            k = self._substeps.get(duration)
+            if k is None:
+                k = self._substeps[duration] = _multiple_of(duration, self.config.scene.physics_dt_s, "step_s")
         crowd_every = self._crowd_every
         noise = draw_noise(self.config.encoder, self._encoder_rng, (k, 4))
-        noise = np.zeros((k, 4)) if noise is None else noise
+        if noise is None:  # a noiseless encoder: shared zeros (read only)
+            noise = self._no_noise.get(k)
+            if noise is None:
+                noise = self._no_noise[k] = np.zeros((k, 4))
+                noise.flags.writeable = False
         self.controller.set_target(self._target)
         done = 0
         while done < k:
@@ -389,8 +410,7 @@ class TwinWorld:
         if data.ncon == 0:
             return ()
         geom = data.contact.geom
-        reportable = self._reportable[geom]
-        keep = np.flatnonzero(reportable[:, 0] & reportable[:, 1])
+        keep = _reportable_contacts(geom, self._reportable)
         if len(keep) == 0:
             return ()
         kinds = self._geom_kind[geom]
