@@ -70,7 +70,8 @@ from twin.validation import (
 from twin.world.layers import LIDAR_GEOMGROUP
 
 
-#: Beams per culling chunk of the ray scene (about 34 degrees): where a scan's cost levels off at 20 pedestrians.
+#: Beams per culling chunk of the ray scene (34 degrees): 4 to 16 chunks a scan cost about the same at 20
+#: pedestrians, 8 the least (twin.sensors.ray_scene).
 CULL_CHUNK_BEAMS = 135
 
 

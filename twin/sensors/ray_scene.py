@@ -17,13 +17,15 @@ leaves the sensor at the beam's azimuth), and it is moved to an excluded geom gr
 ``mj_multiRay`` call (about 0.5 ns a pair). The footprint is bounded by a disk about the projected
 centre whose radius comes from the geom's shape and current orientation (:func:`_footprint_radius`:
 a standing capsule's is its own radius, 0.3 m for a pedestrian, where its bounding sphere
-``geom_rbound`` is 1.2 m wide); never more than ``geom_rbound``. A plane (unbounded) is culled only
+``geom_rbound`` is 0.85 m); never more than ``geom_rbound``. A plane (unbounded) is culled only
 when no beam of the chunk meets it within range (a level sensor above the floor); geoms whose
 disk contains the sensor and chunks whose beams are far from horizontal (the sensor tilted by more
 than 25 degrees) are never culled. The chunks are narrower than the LiDAR's skew chunks (each
-cast from its skew chunk's origin, so the hits are unchanged): about 34 beams (8.5 degrees), where
-the cost per scan levels off. At 20 pedestrians, the rover inside the crowd, a scan's cast costs
-about 0.05 ms, against 0.16 ms with bounding spheres in 4 chunks and 0.21 ms unculled.
+cast from its skew chunk's origin, so the hits are unchanged): about 135 beams (34 degrees,
+``twin.sensors.lidar.CULL_CHUNK_BEAMS``), where the cost per scan levelled off; a chunk with nothing
+left to hit is not cast at all. On 20-pedestrian scenes this casts 1.2-1.6x faster than bounding
+spheres in the skew chunks did (interleaved on one core; the rover inside the crowd gains most),
+and the ray scene itself about halves the cost against the full model.
 
 Geoms that need assets (mesh, height field, SDF) cannot be copied this way; a scene with such a
 ray-visible geom is cast in the full model (``RayScene.build`` returns None).
