@@ -23,12 +23,16 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import sys
 import time
 from dataclasses import replace
 from functools import cache
 from pathlib import Path
 
 import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # this checkout's twin and policies, not an installed copy's
 
 from twin.contracts import Command
 from twin.crowd.scenarios import Scenario, ScenarioConfig, sample_scenario

@@ -13,10 +13,15 @@ each cell finishes (atomic rewrite of the CSV), so an interrupted run keeps its 
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # this checkout's twin and policies, not an installed copy's
 
 
 @dataclass

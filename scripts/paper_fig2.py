@@ -26,6 +26,9 @@ from pathlib import Path
 
 import torch
 
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # this checkout's twin and policies, not an installed copy's
+
 from policies.checkpoint import read_metadata
 from policies.teacher.policy import DEFAULT_CHECKPOINT, load_teacher
 

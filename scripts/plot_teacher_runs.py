@@ -14,7 +14,11 @@ import argparse
 import csv
 import re
 import shutil
+import sys
 from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # this checkout's twin and policies, not an installed copy's
 
 
 def read(path: Path) -> list[dict]:

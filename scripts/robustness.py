@@ -43,6 +43,9 @@ from pathlib import Path
 
 import numpy as np
 
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # this checkout's twin and policies, not an installed copy's
+
 #: factor -> levels tried (the nominal first), the nominal level, axis label.
 FACTORS = {
     "friction": ((1.0, 0.5, 0.3), 1.0, "wheel friction (x nominal)"),

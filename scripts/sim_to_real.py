@@ -20,11 +20,15 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # this checkout's twin and policies, not an installed copy's
 
 TWIN_CELLS = (("ground-truth", "jetson-agx-orin"), ("lidar", "jetson-agx-orin"), ("ground-truth", "live"),
               ("lidar", "live"))

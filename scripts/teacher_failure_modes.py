@@ -8,8 +8,12 @@ its bearing measured in the goal frame: 0 degrees straight toward the goal).
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # this checkout's twin and policies, not an installed copy's
 
 
 def main(argv: list[str]) -> None:

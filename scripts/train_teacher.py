@@ -8,6 +8,12 @@ uses are ``policies.training``. The shipped teacher was trained with (the defaul
         --explore-noise 0.1 --explore-noise-final 0.0 --out-dir runs/teacher_ln --ship runs/teacher_ln/shipped
 """
 
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # this checkout's twin and policies, not an installed copy's
+
 from policies.training.teacher import main
 
 if __name__ == "__main__":
