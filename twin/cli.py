@@ -336,6 +336,14 @@ def validate_cmd(
     video: Path | None = typer.Option(None, help="MP4 of every episode run, in order (top-down, overlays; "
                                       "see `twin render` for one episode with more options)."),
     rerun: Path | None = typer.Option(None, help="Rerun recording (.rrd) of every episode run."),
+    arena: str = typer.Option("open", help="'open' (CrowdNav's wall-less floor, the default) or 'walls' (a closed "
+                              "square of half size --arena-half-size: a map the LiDAR can localise against)."),
+    arena_half_size: float = typer.Option(10.0, help="Half size of the walled arena, m (walls on |x|, |y| = this); "
+                                          "must clear the scenario's starts and goals (circle: 4.8 m)."),
+    localization: bool = typer.Option(True, "--localization/--no-localization",
+                                      help="With --perception lidar and --arena walls: correct the wheel odometry "
+                                      "by scan matching against the walls (tracking, NavState and command heading "
+                                      "use the localised pose); off: raw odometry."),
 ) -> None:
     """Validate a policy in the MuJoCo twin's closed loop (perception, latency, wheels, physics)."""
     from policies.base import make_policy, policy_options
@@ -345,11 +353,13 @@ def validate_cmd(
     from twin.loop import LoopConfig, check_scenes, make_estimator, validate
     from twin.noise import check_seed
     from twin.provenance import machine_info
+    from twin.world.arena import ArenaConfig
 
     for value, allowed, hint in ((scenario, ("circle", "square"), "--scenario"),
                                  (perception, ("ground-truth", "lidar"), "--perception"),
                                  (wheels, ("rollers", "fast"), "--wheels"),
-                                 (runtime, ("auto", "numpy", "torch"), "--runtime")):
+                                 (runtime, ("auto", "numpy", "torch"), "--runtime"),
+                                 (arena, ("open", "walls"), "--arena")):
         if value not in allowed:
             raise typer.BadParameter(f"{value!r} is not one of {', '.join(allowed)}", param_hint=hint)
     try:
@@ -377,8 +387,14 @@ def validate_cmd(
         pol = make_policy(policy, **options)
         if (nfe is not None or sampler is not None) and not _uses_function_evaluations(policy, options):
             raise ValueError(f"--nfe/--sampler do not apply to {policy!r}: it is analytic (no function evaluations)")
-        cfg = LoopConfig(scenario=ScenarioConfig(kind=scenario, num_humans=humans), robot_visible=not invisible,
-                         wheels=wheels, perception=perception, latency=latency)
+        try:
+            arena_cfg = ArenaConfig(half_size_m=arena_half_size, walls=True) if arena == "walls" else ArenaConfig()
+            cfg = LoopConfig(scenario=ScenarioConfig(kind=scenario, num_humans=humans), robot_visible=not invisible,
+                             wheels=wheels, perception=perception, latency=latency, arena=arena_cfg,
+                             localization=localization)
+        except ValueError as exc:
+            raise typer.BadParameter(str(exc), param_hint="--arena-half-size" if "arena" in str(exc).lower()
+                                     else None) from exc
         make_estimator(cfg)
     except (ValueError, TypeError, OSError) as exc:  # bad options, missing or damaged checkpoint
         raise typer.BadParameter(str(exc)) from exc
@@ -428,7 +444,9 @@ def validate_cmd(
         o.close()
     _print_validation(result.summary, title=f"{policy} | twin {wheels} | {perception} | {device_profile} latency | "
                       f"{scenario} {humans} humans | {'invisible' if invisible else 'visible'} | "
-                      f"{episodes} episodes, seed {seed}")
+                      + (f"walls at {arena_half_size:g} m, localisation {'on' if cfg.localizing else 'off'} | "
+                         if arena == "walls" else "")
+                      + f"{episodes} episodes, seed {seed}")
     if folder is not None:
         console.print(f"wrote {folder.path / 'summary.json'} and {folder.table_path}")
 
@@ -445,6 +463,11 @@ def _print_validation(summary: dict, title: str) -> None:
             ("discomfort < 0.2 m, share of steps", "discomfort_frequency"), ("path length, m", "path_length_m"),
             ("jerk RMS, m/s^3", "jerk_rms_m_s3"), ("velocity tracking RMSE, m/s", "velocity_tracking_rmse_m_s"),
             ("action latency mean, s", "latency_mean_s"), ("deadline misses, share of actions", "deadline_miss_rate")]
+    rows += [("odometry error at the end, m", "odometry_error_m")]
+    if "localization" in summary:
+        rows += [("localised error at the end, m", ("localization", "final_error_m")),
+                 ("localised error RMSE, m", ("localization", "rmse_m")),
+                 ("localised error max per episode, m", ("localization", "max_m"))]
     rows += [(f"perception: {k}", ("perception", k)) for k in summary.get("perception", {})]
     for label, key in rows:
         s = summary[key[0]][key[1]] if isinstance(key, tuple) else summary[key]
@@ -454,6 +477,10 @@ def _print_validation(summary: dict, title: str) -> None:
     table.add_row("deadline misses / skipped policy steps",
                   f"{summary['deadline_misses']} / {summary['skipped_policy_steps']}", f"of {summary['actions']} "
                   f"actions, deadline {summary['deadline_s']:g} s")
+    if "localization" in summary:
+        share = summary["localization"]["status_share"]
+        table.add_row("localiser updates by status", ", ".join(f"{k} {v:.3f}" for k, v in share.items()),
+                      f"of {summary['localization']['updates']}")
     if summary.get("physics_failures"):
         table.add_row("physics failures", str(summary["physics_failures"]), "")
     console.print(table)

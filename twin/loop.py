@@ -82,7 +82,9 @@ from twin.episode import (
 from twin.latency import LatencyModel
 from twin.navstate import build_navstate
 from twin.noise import EpisodeNoise
+from twin.perception.localization import LocalizerConfig
 from twin.validation import integer_ratio
+from twin.world.arena import ArenaConfig
 
 #: Random-stream ids of ``episode_key(seed, episode, stream)`` used by the loop (scene 0, visibility 1
 #: and policy noise 2 are the kinematic world's and twin.noise's).
@@ -130,6 +132,15 @@ class LoopConfig:
     #: 40 Hz scans): a robot's sensor is running before it sets off. Without them the first action
     #: (t = 0) sees nobody, because a track needs 3 scans to be confirmed.
     perception_warmup_s: float = 0.1
+    #: The arena (twin.world.arena): CrowdNav's open floor by default; with ``walls=True`` a closed square
+    #: whose inner faces are the localiser's map. ORCA pedestrians do not know walls, so the scenario's
+    #: agents must stay clear of them (checked below).
+    arena: ArenaConfig = field(default_factory=ArenaConfig)
+    #: With LiDAR perception in a walled arena: correct the odometry by scan matching against the walls
+    #: (``twin.perception.localization``); the tracker, the NavState and the command's heading then use
+    #: the localised pose. False (or an open arena): raw wheel odometry, as before.
+    localization: bool = True
+    localizer: LocalizerConfig = field(default_factory=LocalizerConfig)
 
     def __post_init__(self) -> None:
         from twin.world.rover_model import DEFAULT_PHYSICS_DT_S
@@ -151,6 +162,19 @@ class LoopConfig:
         if not (isinstance(self.perception_metrics_every, int) and self.perception_metrics_every >= 0):
             raise ValueError(f"LoopConfig.perception_metrics_every must be an int >= 0, got "
                              f"{self.perception_metrics_every!r}")
+        if not isinstance(self.arena, ArenaConfig):
+            raise ValueError(f"LoopConfig.arena must be an ArenaConfig, got {type(self.arena).__name__}")
+        if not isinstance(self.localization, bool):
+            raise ValueError(f"LoopConfig.localization must be a bool, got {self.localization!r}")
+        if not isinstance(self.localizer, LocalizerConfig):
+            raise ValueError(f"LoopConfig.localizer must be a LocalizerConfig, got {type(self.localizer).__name__}")
+        if self.arena.walls:
+            reach = self.scenario_reach_m()
+            if reach >= self.arena.half_size_m:
+                raise ValueError(
+                    f"LoopConfig.arena: walls at {self.arena.half_size_m:g} m but the {self.scenario.kind} scenario's "
+                    f"starts and goals reach {reach:g} m from the centre (agent radius included); ORCA pedestrians "
+                    f"do not avoid walls: use a larger half_size_m or a smaller scenario")
         if self.max_humans is not None and self.max_humans < self.scenario.num_humans:
             raise ValueError(f"LoopConfig.max_humans={self.max_humans} is below scenario.num_humans="
                              f"{self.scenario.num_humans}")
@@ -169,6 +193,20 @@ class LoopConfig:
         if abs(self.rules.time_step_s - self.policy_period_s) > 1e-9:
             raise ValueError(f"LoopConfig.rules.time_step_s ({self.rules.time_step_s} s) must equal the policy "
                              f"period ({self.policy_period_s:g} s): the rules score one policy step at a time")
+
+    def scenario_reach_m(self) -> float:
+        """Farthest |x| or |y| of any start or goal of the scenario plus the agent radius, m: the bound the
+        walls must clear. Circle: radius + jitter / 2; square: half the side (CrowdNav's placement rules)."""
+        sc = self.scenario
+        r = max(sc.human_radius_m, sc.robot_radius_m)
+        if sc.kind == "circle":
+            return sc.circle_radius_m + sc.circle_jitter_m / 2 + r
+        return max(sc.square_width_m / 2, sc.circle_radius_m) + r
+
+    @property
+    def localizing(self) -> bool:
+        """True when the robot's stack corrects its odometry against the walls."""
+        return self.perception == "lidar" and self.arena.walls and self.localization
 
     @property
     def dt_s(self) -> float:
@@ -204,6 +242,11 @@ class LoopConfig:
 
     def to_dict(self) -> dict:
         out = asdict(self)
+        if self.arena == ArenaConfig() and self.localization and self.localizer == LocalizerConfig():
+            # An open arena with the default (inactive) localiser: the config as before these fields existed,
+            # so earlier run folders still resume.
+            for k in ("arena", "localization", "localizer"):
+                out.pop(k)
         out["physics_dt_s"] = self.dt_s
         out["rates_hz"] = self.rates()
         return out
@@ -213,7 +256,7 @@ class LoopConfig:
         from twin.world.scene import SceneConfig
         from twin.world.twin_world import TwinWorldConfig
 
-        scene = SceneConfig(wheels=self.wheels, physics_dt_s=self.dt_s)
+        scene = SceneConfig(wheels=self.wheels, physics_dt_s=self.dt_s, arena=self.arena)
         return TwinWorldConfig(scene=scene, step_s=self.perception_period_s, crowd_step_s=C.CROWD_STEP_S,
                                robot_visible=self.robot_visible, human_model=self.human_model)
 
@@ -249,6 +292,8 @@ class LoopFrame:
     truth: Any
     #: The rover's own pose estimate (3,) x, y (m), yaw (rad).
     odometry_pose_world: np.ndarray
+    #: The localised pose (3,) its stack used (LiDAR against the walls), None without localisation.
+    localized_pose_world: np.ndarray | None = None
     #: LiDAR scan / detections / tracks of this tick (None with ground-truth perception).
     scan: Any = None
     detections: Any = None
@@ -305,6 +350,13 @@ class GroundTruthEstimator:
     def sense(self, world, step) -> Perceived:
         return Perceived()
 
+    #: No localiser: the command path turns world velocities through the odometry heading.
+    localized_pose_world = None
+
+    def command_pose(self, step) -> np.ndarray:
+        """The pose the command path uses (the odometry: the rover's own estimate)."""
+        return step.odometry_pose_world
+
     def navstate(self, step) -> NavState:
         truth, sc = step.truth, self.scenario
         return build_navstate(
@@ -318,12 +370,16 @@ class GroundTruthEstimator:
 
 
 class LidarEstimator:
-    """The robot's own stack: LiDAR scan -> detection -> tracking (odometry frame) -> NavState estimate.
+    """The robot's own stack: LiDAR scan -> [localisation] -> detection -> tracking -> NavState estimate.
 
     Every perception tick scans (``twin.sensors.lidar``), detects (``twin.perception.detection``) and
-    updates the tracker with the odometry pose (``twin.perception.tracking``); at a policy step the
-    NavState comes from odometry and the confirmed tracks (``twin.perception.estimate``). Ground truth
-    enters only the perception metrics (``twin.perception.metrics``), timed apart from the stack.
+    updates the tracker with the robot's pose (``twin.perception.tracking``); at a policy step the
+    NavState comes from that pose and the confirmed tracks (``twin.perception.estimate``). The pose is
+    the wheel odometry, or, when ``config.localizing`` (LiDAR in a walled arena with localisation on),
+    the odometry corrected by scan matching against the arena's walls
+    (``twin.perception.localization``, started at the scenario's start pose, known to the robot, and
+    fed the warm-up scans too). Ground truth enters only the perception metrics
+    (``twin.perception.metrics``), timed apart from the stack.
     """
 
     name = "lidar"
@@ -343,6 +399,15 @@ class LidarEstimator:
         self.lidar = None
         self.metrics_s = 0.0
         self.lidar_s = 0.0
+        #: Wall-clock seconds in the localiser (part of the perception time) and its updates, since the last read.
+        self.localization_s = 0.0
+        self.localization_updates = 0
+        self.localizer = None
+        if config.localizing:
+            from twin.perception.localization import Localizer, WallMap
+
+            self.localizer = Localizer(WallMap.from_arena(config.arena), config.localizer)
+        self.localized_pose_world = None
 
     def reset(self, world, scenario: Scenario, first, seed: int) -> None:
         from twin.perception.metrics import PerceptionMetrics
@@ -358,6 +423,11 @@ class LidarEstimator:
                                    for i in range(len(scenario.human_radius))], dtype=np.int64)
         self.tracks = self.tracker.tracks()
         self._scans = 0
+        self.localization_status: dict[str, int] = {}
+        if self.localizer is not None:
+            # The start pose is the scenario's (the robot is placed there; odometry starts there too).
+            self.localizer.reset(first.odometry_pose_world, first.odometry_pose_world)
+            self.localized_pose_world = first.odometry_pose_world.copy()
         # Warm-up: the start scene (everyone standing, velocities zero) scanned before t = 0, fresh noise each.
         from twin.perception.detection import detect
 
@@ -365,8 +435,28 @@ class LidarEstimator:
         warmup = int(round(self.config.perception_warmup_s / period))
         for i in range(warmup):
             scan = self.lidar.scan()
+            pose = self._localize(scan, first)
             detections = detect(scan, self.detector_config)
-            self.tracks = self.tracker.update(detections, first.odometry_pose_world, (i - warmup) * period, scan)
+            self.tracks = self.tracker.update(detections, pose, (i - warmup) * period, scan)
+
+    def _localize(self, scan, step) -> np.ndarray:
+        """The pose of this scan: the localiser's (timed, status counted) or the odometry."""
+        if self.localizer is None:
+            return step.odometry_pose_world
+        t0 = time.perf_counter()
+        res = self.localizer.update(scan, step.odometry_pose_world, step.odometry_vel_robot)
+        self.localization_s += time.perf_counter() - t0
+        self.localization_updates += 1
+        self.localization_status[res.status] = self.localization_status.get(res.status, 0) + 1
+        self.localized_pose_world = res.pose_world
+        return res.pose_world
+
+    def command_pose(self, step) -> np.ndarray:
+        """The pose the command path uses: the localised pose carried along the odometry since the last
+        scan (the policy's velocity is in the localised world frame), or the odometry without a localiser."""
+        if self.localizer is None:
+            return step.odometry_pose_world
+        return self.localizer.pose_now(step.odometry_pose_world)
 
     def sense(self, world, step) -> Perceived:
         from twin.perception.detection import detect
@@ -374,9 +464,10 @@ class LidarEstimator:
         t0 = time.perf_counter()
         scan = self.lidar.scan()
         t1 = time.perf_counter()
+        pose = self._localize(scan, step)
         detections = detect(scan, self.detector_config)
         # The scan is the tracker's negative evidence: a coasting track whose place the beams see through is dropped.
-        self.tracks = self.tracker.update(detections, step.odometry_pose_world, step.truth.time_s, scan)
+        self.tracks = self.tracker.update(detections, pose, step.truth.time_s, scan)
         t2 = time.perf_counter()
         every = self.config.perception_metrics_every
         if every and self._scans % every == 0:
@@ -404,7 +495,8 @@ class LidarEstimator:
     def navstate(self, step) -> NavState:
         from twin.perception.estimate import estimate_navstate
 
-        return estimate_navstate(step.odometry_pose_world, step.odometry_vel_robot, self.scenario.robot_goal,
+        pose = step.odometry_pose_world if self.localizer is None else self.localized_pose_world
+        return estimate_navstate(pose, step.odometry_vel_robot, self.scenario.robot_goal,
                                  self.tracks, self.estimator_config)
 
     def metrics(self) -> dict:
@@ -452,10 +544,25 @@ class TwinEpisodeRecord(EpisodeRecord):
     physics_failure: str
     #: Perception metrics of the episode ({} with ground truth).
     perception_metrics: dict
+    #: 'walls' when the stack localised against the arena's walls, else 'off' (defaults: records of
+    #: run folders written before localisation existed still load).
+    localization: str = "off"
+    #: Localised position error at the end of the episode, m (nan without localisation).
+    localization_error_m: float = math.nan
+    #: Position error RMS and maximum over the episode's perception ticks (reset state included), m, and
+    #: yaw error RMS, rad: the localised pose (nan without localisation) and the raw odometry.
+    localization_rmse_m: float = math.nan
+    localization_max_m: float = math.nan
+    localization_yaw_rmse_rad: float = math.nan
+    odometry_rmse_m: float = math.nan
+    odometry_max_m: float = math.nan
+    odometry_yaw_rmse_rad: float = math.nan
+    #: Localiser updates per status (twin.perception.localization.STATUSES), warm-up scans included.
+    localization_status: dict = field(default_factory=dict)
 
     @property
     def latency_mean_s(self) -> float:
-        return float(np.mean(self.latencies_s)) if self.latencies_s else float("nan")
+        return float(np.mean(self.latencies_s)) if self.latencies_s else math.nan
 
 
 def record_from_dict(d: dict) -> TwinEpisodeRecord:
@@ -465,7 +572,7 @@ def record_from_dict(d: dict) -> TwinEpisodeRecord:
     d["latencies_s"] = tuple(d.get("latencies_s", ()))
     for k in ("time_to_goal_s", "min_distance_m"):
         if d.get(k) is None:
-            d[k] = float("nan")
+            d[k] = math.nan
     return TwinEpisodeRecord(**d)
 
 
@@ -487,6 +594,10 @@ class _Pending:
     latency_s: float
 
 
+def _copy(a: np.ndarray | None) -> np.ndarray | None:
+    return None if a is None else np.array(a)
+
+
 def _dispatch(observers: Sequence[Any], hook: str, arg: Any) -> None:
     for o in observers:
         fn = getattr(o, hook, None)
@@ -499,12 +610,38 @@ class LoopTimers:
 
     def __init__(self) -> None:
         self.physics = self.lidar = self.perception = self.metrics = self.policy = self.total = 0.0
+        self.localization = 0.0
+        self.localization_updates = 0
         self.sim_s = 0.0
 
     def as_dict(self) -> dict:
-        """Seconds per stage; perception excludes the LiDAR ray cast (lidar) and the ground-truth metrics."""
+        """Seconds per stage; perception excludes the LiDAR ray cast (lidar) and the ground-truth metrics and
+        includes the localiser (``localization_s`` over ``localization_updates`` updates)."""
         return {"physics_s": self.physics, "lidar_s": self.lidar, "perception_s": self.perception,
-                "metrics_s": self.metrics, "policy_s": self.policy, "total_s": self.total, "sim_s": self.sim_s}
+                "metrics_s": self.metrics, "policy_s": self.policy, "total_s": self.total, "sim_s": self.sim_s,
+                "localization_s": self.localization, "localization_updates": self.localization_updates}
+
+
+class _PoseErrors:
+    """Position and yaw error sums of one pose estimate against ground truth (evaluation only)."""
+
+    def __init__(self) -> None:
+        self.sq = self.yaw_sq = self.max = 0.0
+        self.n = 0
+
+    def add(self, est: np.ndarray, truth: np.ndarray) -> None:
+        e = math.hypot(float(est[0] - truth[0]), float(est[1] - truth[1]))
+        dyaw = (float(est[2] - truth[2]) + math.pi) % (2.0 * math.pi) - math.pi
+        self.sq += e * e
+        self.yaw_sq += dyaw * dyaw
+        self.max = max(self.max, e)
+        self.n += 1
+
+    def rmse(self) -> float:
+        return math.sqrt(self.sq / self.n) if self.n else math.nan
+
+    def yaw_rmse(self) -> float:
+        return math.sqrt(self.yaw_sq / self.n) if self.n else math.nan
 
 
 def run_episode(
@@ -528,7 +665,10 @@ def run_episode(
     est.reset(world, sc, out, episode_key(seed, episode, STREAM_PERCEPTION))
     _dispatch(observers, "on_episode_start", EpisodeStart(seed=seed, episode=episode, scenario=sc, config=config,
                                                           policy_name=pname, world=world))
-    yaw_ref = float(out.odometry_pose_world[2])
+    # The command path's heading: the odometry's, or the localised pose's when the stack localises (the policy's
+    # velocity is then in the localised frame, and the yaw hold keeps the true heading rather than the odometry's).
+    yaw_ref = float(est.command_pose(out)[2])
+    odo_err, loc_err = _PoseErrors(), _PoseErrors()
     acc = EpisodeAccumulator(rules, 1)
     command = Command(vx=0.0, vy=0.0, wz=0.0)
     cmd_vel = np.zeros(2)
@@ -550,10 +690,14 @@ def run_episode(
     sensed = est.sense(world, out)
     if timers is not None:
         timers.perception += time.perf_counter() - ts
+    odo_err.add(out.odometry_pose_world, out.truth.robot_pose_world)
+    if est.localized_pose_world is not None:
+        loc_err.add(est.localized_pose_world, out.truth.robot_pose_world)
     if want_frames:
         _dispatch(observers, "on_frame", LoopFrame(
             seed=seed, episode=episode, tick=0, time_s=out.truth.time_s, policy_step=0, truth=out.truth,
-            odometry_pose_world=out.odometry_pose_world, scan=sensed.scan, detections=sensed.detections,
+            odometry_pose_world=out.odometry_pose_world, localized_pose_world=_copy(est.localized_pose_world),
+            scan=sensed.scan, detections=sensed.detections,
             tracks=sensed.tracks, achieved_vel_world=out.truth.robot_vel_world[:2].copy()))
     j = 0
     while True:
@@ -587,7 +731,7 @@ def run_episode(
                 if pending.activation_tick > tick:
                     out = world.step(command, (pending.activation_tick - tick) * dt)
                     tick = pending.activation_tick
-                command = body_command(pending.vel_world, float(out.odometry_pose_world[2]), yaw_ref,
+                command = body_command(pending.vel_world, float(est.command_pose(out)[2]), yaw_ref,
                                        config.heading_hold_gain_per_s)
                 cmd_vel = pending.vel_world
                 pending = None
@@ -606,6 +750,9 @@ def run_episode(
             if timers is not None:
                 timers.perception += time.perf_counter() - tq
             truth = out.truth
+            odo_err.add(out.odometry_pose_world, truth.robot_pose_world)
+            if est.localized_pose_world is not None:
+                loc_err.add(est.localized_pose_world, truth.robot_pose_world)
             robot_xy.append(truth.robot_pose_world[:2])
             human_xy.append(truth.human_pos_world)
             contact_ticks += any(ct.kind == "rover_pedestrian" for ct in out.contacts)
@@ -616,7 +763,8 @@ def run_episode(
             if want_frames and c < n_per_policy - 1:
                 _dispatch(observers, "on_frame", LoopFrame(
                     seed=seed, episode=episode, tick=frame_i, time_s=truth.time_s, policy_step=j, truth=truth,
-                    odometry_pose_world=out.odometry_pose_world, scan=sensed.scan, detections=sensed.detections,
+                    odometry_pose_world=out.odometry_pose_world, localized_pose_world=_copy(est.localized_pose_world),
+                    scan=sensed.scan, detections=sensed.detections,
                     tracks=sensed.tracks, navstate=navstate, action_issued=issued and c == 0, command=command,
                     command_vel_world=np.array(cmd_vel), achieved_vel_world=truth.robot_vel_world[:2].copy(),
                     latency_s=last_latency, deadline_miss=last_miss))
@@ -650,7 +798,8 @@ def run_episode(
         if want_frames:
             _dispatch(observers, "on_frame", LoopFrame(
                 seed=seed, episode=episode, tick=frame_i, time_s=truth.time_s, policy_step=j, truth=truth,
-                odometry_pose_world=out.odometry_pose_world, scan=sensed.scan, detections=sensed.detections,
+                odometry_pose_world=out.odometry_pose_world, localized_pose_world=_copy(est.localized_pose_world),
+                scan=sensed.scan, detections=sensed.detections,
                 tracks=sensed.tracks, navstate=navstate, action_issued=issued and n_per_policy == 1,
                 command=command, command_vel_world=np.array(cmd_vel),
                 achieved_vel_world=truth.robot_vel_world[:2].copy(), latency_s=last_latency,
@@ -675,6 +824,13 @@ def run_episode(
         contact_time_s=contact_ticks * config.perception_period_s,
         odometry_error_m=float(np.linalg.norm(out.odometry_pose_world[:2] - truth.robot_pose_world[:2])),
         physics_failure=failure, perception_metrics=est.metrics(),
+        localization="walls" if est.localized_pose_world is not None else "off",
+        localization_error_m=(float(np.linalg.norm(est.localized_pose_world[:2] - truth.robot_pose_world[:2]))
+                              if est.localized_pose_world is not None else math.nan),
+        localization_rmse_m=loc_err.rmse(), localization_max_m=loc_err.max if loc_err.n else math.nan,
+        localization_yaw_rmse_rad=loc_err.yaw_rmse(),
+        odometry_rmse_m=odo_err.rmse(), odometry_max_m=odo_err.max, odometry_yaw_rmse_rad=odo_err.yaw_rmse(),
+        localization_status=dict(getattr(est, "localization_status", {})),
     )
     if timers is not None:
         timers.total += time.perf_counter() - t_wall
@@ -684,8 +840,12 @@ def run_episode(
         timers.lidar += lidar_s
         timers.metrics += metrics_s
         timers.perception -= lidar_s + metrics_s
+        timers.localization += getattr(est, "localization_s", 0.0)
+        timers.localization_updates += getattr(est, "localization_updates", 0)
         if hasattr(est, "lidar_s"):
             est.lidar_s = est.metrics_s = 0.0
+        if hasattr(est, "localization_s"):
+            est.localization_s, est.localization_updates = 0.0, 0
     _dispatch(observers, "on_episode_end", record)
     return record
 
@@ -729,8 +889,27 @@ def summarize_twin(records: Sequence[TwinEpisodeRecord], policy_period_s: float)
         "skipped_policy_steps": int(sum(r.skipped_policy_steps for r in records)),
         "contact_time_s": mean_ci([r.contact_time_s for r in records]),
         "odometry_error_m": mean_ci([r.odometry_error_m for r in records]),
+        "odometry_rmse_m": mean_ci([r.odometry_rmse_m for r in records]),
+        "odometry_max_m": mean_ci([r.odometry_max_m for r in records]),
         "physics_failures": int(sum(bool(r.physics_failure) for r in records)),
     })
+    loc = [r for r in records if r.localization != "off"]
+    if loc:
+        status: dict[str, int] = {}
+        for r in loc:
+            for k, v in r.localization_status.items():
+                status[k] = status.get(k, 0) + int(v)
+        updates = sum(status.values())
+        out["localization"] = {
+            "episodes": len(loc),
+            "final_error_m": mean_ci([r.localization_error_m for r in loc]),
+            "rmse_m": mean_ci([r.localization_rmse_m for r in loc]),
+            "max_m": mean_ci([r.localization_max_m for r in loc]),
+            "yaw_rmse_rad": mean_ci([r.localization_yaw_rmse_rad for r in loc]),
+            "max_over_episodes_m": float(np.nanmax([r.localization_max_m for r in loc])),
+            "status_share": {k: v / max(updates, 1) for k, v in sorted(status.items())},
+            "updates": updates,
+        }
     keys = sorted({k for r in records for k, v in r.perception_metrics.items() if not isinstance(v, dict)})
     if keys:
         from twin.perception.metrics import PerceptionMetrics
