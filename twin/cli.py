@@ -339,7 +339,8 @@ def validate_cmd(
     arena: str = typer.Option("open", help="'open' (CrowdNav's wall-less floor, the default) or 'walls' (a closed "
                               "square of half size --arena-half-size: a map the LiDAR can localise against)."),
     arena_half_size: float = typer.Option(10.0, help="Half size of the walled arena, m (walls on |x|, |y| = this); "
-                                          "must clear the scenario's starts and goals (circle: 4.8 m)."),
+                                          "must clear the scenario's starts and goals by 1 m (circle: >= 5.8 m, "
+                                          "square: >= 11.3 m)."),
     localization: bool = typer.Option(True, "--localization/--no-localization",
                                       help="With --perception lidar and --arena walls: correct the wheel odometry "
                                       "by scan matching against the walls (tracking, NavState and command heading "

@@ -91,6 +91,10 @@ from twin.world.arena import ArenaConfig
 STREAM_TWIN, STREAM_PERCEPTION = 11, 12
 #: Surface distance below which a policy step counts as a personal-space intrusion, m.
 PERSONAL_SPACE_M = 0.5
+#: Room the walls of a walled arena must leave beyond the scenario's starts and goals, m: ORCA pedestrians
+#: know no walls, and their detours took their surface up to 0.52 m beyond the circle's start/goal bound
+#: (a centre at 5.02 m against 4.5 m) over 200 episodes (results/validate/localization.md).
+WALL_CLEARANCE_M = 1.0
 _OUTCOME_NAMES = {ONGOING: None, TIMEOUT: "timeout", COLLISION: "collision", SUCCESS: "success"}
 
 
@@ -170,11 +174,12 @@ class LoopConfig:
             raise ValueError(f"LoopConfig.localizer must be a LocalizerConfig, got {type(self.localizer).__name__}")
         if self.arena.walls:
             reach = self.scenario_reach_m()
-            if reach >= self.arena.half_size_m:
+            if reach + WALL_CLEARANCE_M > self.arena.half_size_m:
                 raise ValueError(
                     f"LoopConfig.arena: walls at {self.arena.half_size_m:g} m but the {self.scenario.kind} scenario's "
-                    f"starts and goals reach {reach:g} m from the centre (agent radius included); ORCA pedestrians "
-                    f"do not avoid walls: use a larger half_size_m or a smaller scenario")
+                    f"starts and goals reach {reach:g} m from the centre (agent radius included) and ORCA pedestrians, "
+                    f"who do not avoid walls, need {WALL_CLEARANCE_M:g} m more for their detours: use half_size_m >= "
+                    f"{reach + WALL_CLEARANCE_M:g} or a smaller scenario")
         if self.max_humans is not None and self.max_humans < self.scenario.num_humans:
             raise ValueError(f"LoopConfig.max_humans={self.max_humans} is below scenario.num_humans="
                              f"{self.scenario.num_humans}")

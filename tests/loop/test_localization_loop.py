@@ -33,8 +33,8 @@ def test_the_option_reaches_the_estimator():
 def test_bad_arena_and_localization_settings_are_refused():
     with pytest.raises(ValueError, match="walls at 10 m but the square scenario"):
         LoopConfig(scenario=ScenarioConfig(kind="square"), arena=WALLS)
-    with pytest.raises(ValueError, match="walls at 4 m but the circle scenario"):
-        LoopConfig(arena=ArenaConfig(half_size_m=4.0, walls=True))
+    with pytest.raises(ValueError, match="walls at 5.5 m but the circle scenario.*half_size_m >= 5.8"):
+        LoopConfig(arena=ArenaConfig(half_size_m=5.5, walls=True))
     with pytest.raises(ValueError, match="localization must be a bool"):
         LoopConfig(localization="yes")
     with pytest.raises(ValueError, match="localizer must be a LocalizerConfig"):
