@@ -249,3 +249,68 @@ def test_a_hidden_person_stays_reported_longer_than_one_in_free_view(make_scan):
         reported[case] = sum(shown) * DT
     assert reported["occluded"] == pytest.approx(1.0, abs=DT + 1e-9)
     assert reported["no scan"] == pytest.approx(0.5, abs=DT + 1e-9)
+
+
+REID = TrackerConfig()  # delayed joint re-identification (the default)
+GREEDY = TrackerConfig(reid_delay_s=0.0)  # the greedy relinking of lost tracks only
+
+
+def test_a_person_who_slows_while_hidden_gets_the_id_of_its_coasting_track_back():
+    """Hidden for 1.5 s behind someone, the person slows from 1.0 to 0.6 m/s: it reappears 0.6 m short of its
+    track's constant-velocity guess, outside the 0.4 m gate, while that track still coasts (alive, unreported).
+    Greedy re-identification only looks at lost tracks and gives a new id; the delayed joint one, once the new
+    track's velocity is known, gives the coasting track's id back."""
+
+    def truth(t):
+        if t < 1.0:
+            return np.array([[3.0 + 1.0 * t, -2.0]])
+        if t < 2.5:
+            return np.array([[4.0 + 0.6 * (t - 1.0), -2.0]])
+        return np.array([[4.9 + 0.6 * (t - 2.5), -2.0]])
+
+    hide = lambda t: np.array([1.0 <= t < 2.5])  # noqa: E731
+    out = {}
+    for name, cfg in (("greedy", GREEDY), ("joint", REID)):
+        ids = []
+        for seed in range(5):
+            _, log = run(truth, 4.0, hide=hide, seed=seed, config=cfg)
+            before = assigned_ids(*log[round(0.95 / DT)])[0]
+            after = assigned_ids(*log[-1])[0]
+            ids.append((before, after))
+        out[name] = ids
+    assert all(b is not None and a is not None and b != a for b, a in out["greedy"])
+    assert all(b is not None and b == a for b, a in out["joint"])
+
+
+def test_joint_reidentification_uses_velocity_where_position_misleads():
+    """Two people walking toward each other on lanes 0.4 m apart are hidden together for 1.4 s, in which they
+    stand still for 1.2 s (a jam); their tracks die after 1 s of coasting. Each reappears 0.5 m from where the
+    *other* track's constant-velocity guess is, and 1.2 m from its own: greedy relinking by position swaps the
+    two ids; the joint assignment on position and velocity gives each its own id back."""
+    va, vb = np.array([1.0, 0.0]), np.array([-1.0, 0.0])
+
+    def truth(t):
+        tm = min(t, 1.0) + max(0.0, t - 2.2)  # walking until 1 s, standing 1.0-2.2 s, walking again
+        return np.array([[2.0, -2.3] + va * tm, [6.0, -1.9] + vb * tm])
+
+    hide = lambda t: np.array([1.0 <= t < 2.4] * 2)  # noqa: E731
+    for name, cfg in (("greedy", GREEDY), ("joint", REID)):
+        for seed in range(5):
+            _, log = run(truth, 3.6, hide=hide, seed=seed, config=replace_cfg(cfg, max_coast_s=1.0))
+            before = assigned_ids(*log[round(0.95 / DT)])
+            after = assigned_ids(*log[-1])
+            assert None not in before and None not in after
+            assert (before == after) == (name == "joint"), (name, seed, before, after)
+
+
+def replace_cfg(cfg, **kw):
+    from dataclasses import replace
+
+    return replace(cfg, **kw)
+
+
+def test_reidentification_settings_are_checked():
+    with pytest.raises(ValueError, match="reid_delay_s"):
+        TrackerConfig(reid_delay_s=-1.0)
+    with pytest.raises(ValueError, match="reid_chi2"):
+        TrackerConfig(reid_chi2=0.0)

@@ -45,6 +45,17 @@ then:
   takes its id when it lies within ``relink_dist_m`` of where that track was lost, or within
   ``relink_max_m`` and the ``relink_chi2`` gate of where that track's last state predicts it now
   (constant velocity, its covariance grown by the process noise).
+* *Delayed, joint re-identification* (``reid_delay_s`` > 0, replaces the greedy one above): the
+  candidates are the lost tracks and the confirmed tracks coasting for ``reid_coast_s`` or more
+  (alive but unseen: the previous rule never looked at them, and 36% of the switches at 20
+  pedestrians were a person coming back 0.4-1.4 m from its own still-coasting track). A new track
+  born within ``reid_near_m`` of a candidate's guess is confirmed only once it is ``reid_delay_s``
+  old, so that its velocity is known (it survives one missed scan meanwhile); the tracks
+  confirmed in one update and all candidates are then assigned with ``linear_sum_assignment`` on
+  the 4-D position-and-velocity negative log-likelihood, each candidate predicted at constant
+  velocity with white acceleration ``reid_accel_std_m_s2`` since it was last seen. In the
+  crossing, neighbours mostly walk in different directions, so velocity separates people whose
+  positions the occlusion has mixed up.
 
 Filter: state (x, y, vx, vy); white-acceleration process noise of spectral density
 ``accel_std_m_s2 ** 2`` (the pedestrians' velocities change every 0.25 s, by up to 1 m/s);
@@ -105,12 +116,32 @@ class TrackerConfig:
     relink_max_m: float = 1.5
     relink_chi2: float = 13.8
     merge_dist_m: float = 0.3
+    #: Delayed, joint re-identification (0 s: off). A confirmed track coasting at least
+    #: ``reid_coast_s`` and a recently lost one are *candidates*. A tentative track born within
+    #: ``reid_near_m`` of a candidate's predicted position is confirmed only once it is
+    #: ``reid_delay_s`` old (its velocity is known by then); the tracks confirmed in one update and
+    #: the candidates are then assigned jointly (``linear_sum_assignment``) on the 4-D
+    #: position-and-velocity Mahalanobis distance plus log det, each candidate's state predicted at
+    #: constant velocity with white acceleration ``reid_accel_std_m_s2``; a pair within
+    #: ``reid_chi2`` and ``reid_max_m`` gives the new track the candidate's id (a live candidate
+    #: is then removed: it was this person's guess).
+    reid_delay_s: float = 0.25
+    reid_coast_s: float = 0.25
+    reid_near_m: float = 2.0
+    reid_accel_std_m_s2: float = 0.3
+    reid_chi2: float = 18.5  # 99.9% of a 4-dof chi-square
+    reid_max_m: float = 2.0
+    #: A confirmed track coasting longer than this takes no detection in the normal assignment (0: no
+    #: limit); its person comes back through re-identification, once the new track's velocity is known.
+    reacquire_max_coast_s: float = 0.0
 
     def __post_init__(self) -> None:
         require_positive(self, "accel_std_m_s2", "meas_std_m", "partial_meas_std_m", "init_vel_std_m_s",
-                         "gate_chi2", "gate_m", "max_coast_s", "merge_dist_m", "relink_chi2")
+                         "gate_chi2", "gate_m", "max_coast_s", "merge_dist_m", "relink_chi2", "reid_chi2",
+                         "reid_accel_std_m_s2")
         require_non_negative(self, "report_coast_s", "report_occluded_s", "occluded_margin_m", "relink_window_s",
-                             "relink_dist_m", "relink_max_m")
+                             "relink_dist_m", "relink_max_m", "reid_delay_s", "reid_coast_s", "reid_near_m",
+                             "reid_max_m", "reacquire_max_coast_s")
         require_int(self, "confirm_hits", minimum=1)
         require_int(self, "max_seen_empty_scans", minimum=1)
 
@@ -162,6 +193,8 @@ class Tracker:
                                       cfg.partial_meas_std_m ** 2, cfg.gate_chi2, cfg.gate_m ** 2, _BIG)
         matched_trk = np.zeros(n_tracks, np.bool_)
         matched_det = np.zeros(n_det, np.bool_)
+        if cfg.reacquire_max_coast_s > 0.0 and n_tracks and n_det:
+            cost[self._confirmed & (time_s - self._last_hit > cfg.reacquire_max_coast_s)] = _BIG
         if n_tracks and n_det:
             # Confirmed tracks first, then tentative ones on the detections left; a group whose gated pairs
             # do not conflict (the usual case with a 0.4 m gate) needs no Hungarian call.
@@ -185,11 +218,20 @@ class Tracker:
                 float(scan.angle_increment)
         else:
             ranges, amin, inc = _NO_RANGES, 0.0, 1.0
+        hold = self._hold(time_s) if cfg.reid_delay_s > 0.0 else np.zeros(n_tracks, np.bool_)
         alive, newly_confirmed = _life_kernel(self._x, self._confirmed, self._hits, self._last_hit, self._empty,
                                               matched_trk, time_s, cfg.confirm_hits, cfg.max_coast_s,
                                               cfg.max_seen_empty_scans, x0, y0, c, s, ranges, amin, inc,
-                                              self._occluded, cfg.occluded_margin_m)
-        if cfg.relink_window_s > 0.0:
+                                              self._occluded, cfg.occluded_margin_m, hold)
+        if cfg.reid_delay_s > 0.0:
+            dead = self._confirmed & ~alive
+            for i in np.flatnonzero(dead):
+                self._lost.append((int(self._ids[i]), self._x[i].copy(), self._p[i].copy(), time_s))
+            if self._lost:
+                self._lost = [e for e in self._lost if time_s - e[3] <= cfg.relink_window_s]
+            if newly_confirmed.any():
+                self._reid(np.flatnonzero(newly_confirmed & alive), alive, time_s)
+        elif cfg.relink_window_s > 0.0:
             dead = self._confirmed & ~alive
             for i in np.flatnonzero(dead):
                 self._lost.append((int(self._ids[i]), self._x[i].copy(), self._p[i].copy(), time_s))
@@ -230,6 +272,83 @@ class Tracker:
                         best, best_d = k, dq
             if best >= 0:
                 self._ids[i] = self._lost.pop(best)[0]
+
+    def _candidates(self, time_s: float, exclude: np.ndarray | None = None):
+        """Re-identification candidates: (rows of live confirmed tracks coasting >= reid_coast_s, their predicted
+        states (K, 4) and covariances (K, 4, 4) grown with reid_accel_std_m_s2, ids; the lost ones follow,
+        row -1)."""
+        cfg = self.config
+        qx = cfg.reid_accel_std_m_s2 ** 2 - cfg.accel_std_m_s2 ** 2  # extra growth of live coasting tracks
+        coast = time_s - self._last_hit
+        live = self._confirmed & (coast >= cfg.reid_coast_s)
+        if exclude is not None:
+            live &= ~exclude
+        rows = np.flatnonzero(live)
+        xs, ps = [], []
+        for i in rows:
+            ps.append(self._p[i] + _q_matrix(coast[i], qx))
+            xs.append(self._x[i])
+        ids = [int(self._ids[i]) for i in rows]
+        q = cfg.reid_accel_std_m_s2 ** 2
+        for tid, x, p, t_loss in self._lost:
+            dt = time_s - t_loss
+            f = np.eye(4)
+            f[0, 2] = f[1, 3] = dt
+            xs.append(f @ x)
+            ps.append(f @ p @ f.T + _q_matrix(dt, q))
+            ids.append(tid)
+        rows = np.concatenate([rows, np.full(len(self._lost), -1, np.int64)])
+        return rows, np.array(xs).reshape(-1, 4), np.array(ps).reshape(-1, 4, 4), ids
+
+    def _hold(self, time_s: float) -> np.ndarray:
+        """Tentative tracks younger than reid_delay_s near a re-identification candidate: not confirmed yet."""
+        cfg = self.config
+        hold = ~self._confirmed & (time_s - self._born < cfg.reid_delay_s)
+        if not hold.any():
+            return hold
+        _, xs, _, _ = self._candidates(time_s)
+        if not len(xs):
+            return np.zeros_like(hold)
+        for i in np.flatnonzero(hold):
+            d = np.hypot(xs[:, 0] - self._x[i, 0], xs[:, 1] - self._x[i, 1])
+            hold[i] = bool((d <= cfg.reid_near_m).any())
+        return hold
+
+    def _reid(self, new_rows: np.ndarray, alive: np.ndarray, time_s: float) -> None:
+        """Joint assignment of newly confirmed tracks to re-identification candidates (position and velocity)."""
+        cfg = self.config
+        if not new_rows.size:
+            return
+        exclude = np.zeros(len(self._x), bool)
+        exclude[new_rows] = True
+        exclude |= ~alive
+        rows, xs, ps, ids = self._candidates(time_s, exclude)
+        if not len(ids):
+            return
+        cost = np.full((len(new_rows), len(ids)), _BIG)
+        for a, i in enumerate(new_rows):
+            for b in range(len(ids)):
+                e = self._x[i] - xs[b]
+                if np.hypot(e[0], e[1]) > cfg.reid_max_m:
+                    continue
+                sm = self._p[i] + ps[b]
+                d2 = float(e @ np.linalg.solve(sm, e))
+                if d2 <= cfg.reid_chi2:
+                    cost[a, b] = d2 + math.log(np.linalg.det(sm))
+        if not (cost < _BIG).any():
+            return
+        r, cidx = linear_sum_assignment(cost)
+        taken_lost = []
+        for a, b in zip(r, cidx, strict=True):
+            if cost[a, b] >= _BIG:
+                continue
+            self._ids[new_rows[a]] = ids[b]
+            if rows[b] >= 0:
+                alive[rows[b]] = False
+            else:
+                taken_lost.append(b - int((rows >= 0).sum()))
+        if taken_lost:
+            self._lost = [e for k, e in enumerate(self._lost) if k not in taken_lost]
 
     def _keep(self, mask: np.ndarray) -> None:
         for name in self._FIELDS:
@@ -280,6 +399,15 @@ class Tracker:
         return Tracks(stamp=t, ids=self._ids[shown], pos_world=self._x[shown, 0:2], vel_world=self._x[shown, 2:4],
                       cov=self._p[shown], confirmed=self._confirmed[shown], age_s=t - self._born[shown],
                       coast_s=coast[shown])
+
+
+def _q_matrix(dt: float, q: float) -> np.ndarray:
+    """White-acceleration process noise of density q over dt for the state (x, y, vx, vy)."""
+    m = np.zeros((4, 4))
+    m[0, 0] = m[1, 1] = q * dt ** 3 / 3.0
+    m[0, 2] = m[2, 0] = m[1, 3] = m[3, 1] = q * dt ** 2 / 2.0
+    m[2, 2] = m[3, 3] = q * dt
+    return m
 
 
 # -- compiled kernels (numba, cache=True): the per-track arithmetic, without numpy's per-call overhead ----------
@@ -393,7 +521,7 @@ def _correct_kernel(x, p, hits, last_hit, matched, pair, z, s_inv, time_s):
 
 @njit(cache=True)
 def _life_kernel(x, confirmed, hits, last_hit, empty, matched, time_s, confirm_hits, max_coast, max_empty,
-                 x0, y0, c, s, ranges, angle_min, inc, occluded, margin):
+                 x0, y0, c, s, ranges, angle_min, inc, occluded, margin, hold):
     """Confirm tracks with enough hits; count, for coasting confirmed tracks, the scans in which the three beams
     nearest their bearing all reach past their centre (a person there would stop them about one radius short
     of it; a dropped beam, nan, is no evidence; no scan: no counting); return (alive, newly confirmed)."""
@@ -402,7 +530,7 @@ def _life_kernel(x, confirmed, hits, last_hit, empty, matched, time_s, confirm_h
     alive = np.zeros(nt, np.bool_)
     newly = np.zeros(nt, np.bool_)
     for k in range(nt):
-        if not confirmed[k] and hits[k] >= confirm_hits:
+        if not confirmed[k] and hits[k] >= confirm_hits and not hold[k]:
             confirmed[k] = True
             newly[k] = True
         if matched[k] or not confirmed[k]:
@@ -426,7 +554,8 @@ def _life_kernel(x, confirmed, hits, last_hit, empty, matched, time_s, confirm_h
         if confirmed[k]:
             alive[k] = time_s - last_hit[k] <= max_coast and empty[k] < max_empty
         else:
-            alive[k] = matched[k]
+            # A held track (waiting for re-identification) survives one missed scan.
+            alive[k] = matched[k] or (hold[k] and hits[k] >= 2 and time_s - last_hit[k] <= 0.03)
     return alive, newly
 
 
