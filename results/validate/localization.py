@@ -307,12 +307,15 @@ def report(args) -> None:
     layout = {"visible": ({"walls_localised": "walls_loc", "walls_odometry": "walls_odo", "open_odometry": "open_odo"},
                           "kinematic_h5_500"),
               "invisible": ({"walls_localised": "inv_walls_loc", "walls_odometry": "inv_walls_odo"},
-                            "kinematic_h5_inv_500")}
-    out = {"seed": 0, "command": "twin validate --policy student_flow --humans 5 --visible|--invisible --perception "
+                            "kinematic_h5_inv_500"),
+              "visible_seed1": ({"walls_localised": "s1_walls_loc", "walls_odometry": "s1_walls_odo"},
+                                "kinematic_h5_s1_500")}
+    out = {"seeds": {"visible": 0, "invisible": 0, "visible_seed1": 1},
+           "command": "twin validate --policy student_flow --humans 5 --visible|--invisible --perception "
            "lidar --wheels rollers --device-profile jetson-agx-orin --episodes 500 --seed 0 [--arena walls "
            "--arena-half-size 10 --localization | --arena walls --arena-half-size 10 --no-localization | --arena open]"
            "; kinematic: twin eval --policy student_flow --scenario circle --humans 5 [--invisible] --episodes 500 "
-           "--seed 0"}
+           "--seed 0 (and --seed 1: visible_seed1)"}
     pooled: dict[str, list] = {}
     for vis, (folders, kin_name) in layout.items():
         recs = {k: _records(RUNS / f) for k, f in folders.items() if (RUNS / f / "summary.json").exists()}
@@ -335,11 +338,53 @@ def report(args) -> None:
         for name in ("walls_localised", "walls_odometry"):
             pooled.setdefault(name, []).extend({**r, "episode_id": (vis, r["episode_id"])} for r in recs.get(name, []))
     if len(pooled.get("walls_localised", [])) == len(pooled.get("walls_odometry", [])) > 0:
-        out["pooled_visible_and_invisible"] = {
+        out["pooled_all_cells"] = {
             "walls_localised - walls_odometry": {k: _paired(pooled["walls_localised"], pooled["walls_odometry"], k)
                                                  for k in ("success", "discounted_return")}}
-    print(json.dumps(out, indent=1, default=float)[:3000])
     _write("closed_loop", out)
+    print(markdown(out))
+
+
+def _ci(c: dict, digits: int = 3) -> str:
+    return f"{c['mean']:.{digits}f} [{c['ci95'][0]:.{digits}f}, {c['ci95'][1]:.{digits}f}]"
+
+
+def markdown(out: dict) -> str:
+    """The closed-loop tables of localization.md."""
+    names = {"kinematic": "kinematic world", "open_odometry": "twin, open arena, odometry (the default arena)",
+             "walls_odometry": "twin, walls, odometry only", "walls_localised": "twin, walls, localised"}
+    lines = []
+    for cell in ("visible", "invisible", "visible_seed1"):
+        if cell not in out:
+            continue
+        c = out[cell]
+        lines += [f"**{cell.replace('_seed1', ', seed 1')}** ({c['episodes']} episodes)", "",
+                  "| world | success | collisions / timeouts | time to goal, s | return | failed episodes "
+                  "(final odometry error, m) |", "|---|---|---|---|---|---|"]
+        for key in ("kinematic", "open_odometry", "walls_odometry", "walls_localised"):
+            if key not in c["variants"]:
+                continue
+            v = c["variants"][key]
+            fails = ", ".join(f"{e}" + (f" ({o})" if v.get("odometry_error_of_failures_m") else "")
+                              for e, o in zip(v["failed_episodes"], v.get("odometry_error_of_failures_m")
+                                              or [None] * len(v["failed_episodes"]), strict=True)) or "none"
+            lines.append(f"| {names[key]} | {_ci(v['success'])} | {v['collisions']} / {v['timeouts']} | "
+                         f"{_ci(v['time_to_goal_s'], 2)} | {_ci(v['return'], 4)} | {fails} |")
+        lines.append("")
+    lines += ["| cell | difference (a - b) | success, paired | discordant pairs a / b, McNemar p | return, paired |",
+              "|---|---|---|---|---|"]
+    for cell in ("visible", "invisible", "visible_seed1"):
+        for k, v in out.get(cell, {}).get("paired", {}).items():
+            s = v["success"]
+            lines.append(f"| {cell.replace('_seed1', ', seed 1')} | {k} | {100 * s['mean']:+.1f} points "
+                         f"[{100 * s['ci95'][0]:+.1f}, {100 * s['ci95'][1]:+.1f}] | {s['only_first']} / "
+                         f"{s['only_second']}, p = {s['mcnemar_exact_p']:.3g} | {_ci(v['discounted_return'], 4)} |")
+    for k, v in out.get("pooled_all_cells", {}).items():
+        s = v["success"]
+        lines.append(f"| all cells pooled ({s['n']} pairs) | {k} | {100 * s['mean']:+.1f} points "
+                     f"[{100 * s['ci95'][0]:+.1f}, {100 * s['ci95'][1]:+.1f}] | {s['only_first']} / "
+                     f"{s['only_second']}, p = {s['mcnemar_exact_p']:.3g} | {_ci(v['discounted_return'], 4)} |")
+    return "\n".join(lines)
 
 
 def main() -> None:

@@ -23,9 +23,9 @@ direction only is applied through the filter and reported ``"partial"``; on skip
 is ``"predicted"``; without walls ``"no_map"``. ``LocalizationResult`` carries the pose, its
 covariance, the status and the matched-point count.
 
-The matching kernel is compiled with numba (``cache=True``): about 10-20 us per update for the
-default 541 beams and 4 iterations on the machine this was written on (measured by
-``tests/perception/test_localization.py``'s benchmark helper and ``results/validate/localization.md``).
+The kernels are compiled with numba (``cache=True``). Cost per update (default: every scan, 541 beams):
+38 us CPU median, 117 us p99, on replayed twin scans on the shared 2-core machine this was written on
+(``results/validate/localization.md``, which also gives the error and cost of the other settings).
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ class LocalizerConfig:
     ``point_std_m`` (5 cm) is the sensor's 2 cm range noise inflated for what is correlated from
     beam to beam (scan skew left after de-skewing, quantisation, rover tilt), so hundreds of wall
     points do not make the filter blindly certain; the process noise (2 cm per sqrt(m) travelled,
-    0.5 degree per sqrt(m) and 2% of the angle turned in yaw) is a little above the odometry drift
+    0.5 degree per sqrt(m) and 0.02 rad per sqrt(rad) turned in yaw) is a little above the odometry drift
     the sim-to-real study measured (median 0.10 m after a 9-15 m path), so odometry dominates only
     between scans and the walls dominate over seconds.
     """
@@ -346,7 +346,6 @@ class Localizer:
 
     def predict(self, odom_pose_world: np.ndarray) -> None:
         """Propagate pose and covariance by the odometry increment since the last call."""
-        cfg = self.config
         odom = np.asarray(odom_pose_world, np.float64).reshape(3)
         o = self._odom
         c, s = math.cos(o[2]), math.sin(o[2])
