@@ -131,9 +131,6 @@ class TrackerConfig:
     reid_accel_std_m_s2: float = 0.3
     reid_chi2: float = 18.5  # 99.9% of a 4-dof chi-square
     reid_max_m: float = 2.0
-    #: A confirmed track coasting longer than this takes no detection in the normal assignment (0: no
-    #: limit); its person comes back through re-identification, once the new track's velocity is known.
-    reacquire_max_coast_s: float = 0.0
 
     def __post_init__(self) -> None:
         require_positive(self, "accel_std_m_s2", "meas_std_m", "partial_meas_std_m", "init_vel_std_m_s",
@@ -141,7 +138,7 @@ class TrackerConfig:
                          "reid_accel_std_m_s2")
         require_non_negative(self, "report_coast_s", "report_occluded_s", "occluded_margin_m", "relink_window_s",
                              "relink_dist_m", "relink_max_m", "reid_delay_s", "reid_coast_s", "reid_near_m",
-                             "reid_max_m", "reacquire_max_coast_s")
+                             "reid_max_m")
         require_int(self, "confirm_hits", minimum=1)
         require_int(self, "max_seen_empty_scans", minimum=1)
 
@@ -193,8 +190,6 @@ class Tracker:
                                       cfg.partial_meas_std_m ** 2, cfg.gate_chi2, cfg.gate_m ** 2, _BIG)
         matched_trk = np.zeros(n_tracks, np.bool_)
         matched_det = np.zeros(n_det, np.bool_)
-        if cfg.reacquire_max_coast_s > 0.0 and n_tracks and n_det:
-            cost[self._confirmed & (time_s - self._last_hit > cfg.reacquire_max_coast_s)] = _BIG
         if n_tracks and n_det:
             # Confirmed tracks first, then tentative ones on the detections left; a group whose gated pairs
             # do not conflict (the usual case with a 0.4 m gate) needs no Hungarian call.
