@@ -309,8 +309,12 @@ def report(args) -> None:
               "invisible": ({"walls_localised": "inv_walls_loc", "walls_odometry": "inv_walls_odo"},
                             "kinematic_h5_inv_500"),
               "visible_seed1": ({"walls_localised": "s1_walls_loc", "walls_odometry": "s1_walls_odo"},
-                                "kinematic_h5_s1_500")}
-    out = {"seeds": {"visible": 0, "invisible": 0, "visible_seed1": 1},
+                                "kinematic_h5_s1_500"),
+              # Seed 0 again, both arms from one frozen snapshot of the code (git archive of 6f1091f): the
+              # cells above ran while another engineer edited the tracker in the shared checkout.
+              "visible_frozen": ({"walls_localised": "frozen_walls_loc", "walls_odometry": "frozen_walls_odo"},
+                                 "kinematic_h5_500")}
+    out = {"seeds": {"visible": 0, "invisible": 0, "visible_seed1": 1, "visible_frozen": 0},
            "command": "twin validate --policy student_flow --humans 5 --visible|--invisible --perception "
            "lidar --wheels rollers --device-profile jetson-agx-orin --episodes 500 --seed 0 [--arena walls "
            "--arena-half-size 10 --localization | --arena walls --arena-half-size 10 --no-localization | --arena open]"
@@ -335,6 +339,8 @@ def report(args) -> None:
             cell["paired"][f"kinematic - {name} (sim-to-real gap)"] = {
                 k: _paired(kin, recs[name], k) for k in ("success", "discounted_return")}
         out[vis] = cell
+        if vis == "visible_frozen":  # the seed-0 scenes again: not pooled with the visible cell
+            continue
         for name in ("walls_localised", "walls_odometry"):
             pooled.setdefault(name, []).extend({**r, "episode_id": (vis, r["episode_id"])} for r in recs.get(name, []))
     if len(pooled.get("walls_localised", [])) == len(pooled.get("walls_odometry", [])) > 0:
@@ -354,11 +360,12 @@ def markdown(out: dict) -> str:
     names = {"kinematic": "kinematic world", "open_odometry": "twin, open arena, odometry (the default arena)",
              "walls_odometry": "twin, walls, odometry only", "walls_localised": "twin, walls, localised"}
     lines = []
-    for cell in ("visible", "invisible", "visible_seed1"):
+    for cell in ("visible", "invisible", "visible_seed1", "visible_frozen"):
         if cell not in out:
             continue
         c = out[cell]
-        lines += [f"**{cell.replace('_seed1', ', seed 1')}** ({c['episodes']} episodes)", "",
+        label = cell.replace("_seed1", ", seed 1").replace("_frozen", ", seed 0, frozen code")
+        lines += [f"**{label}** ({c['episodes']} episodes)", "",
                   "| world | success | collisions / timeouts | time to goal, s | return | failed episodes "
                   "(final odometry error, m) |", "|---|---|---|---|---|---|"]
         for key in ("kinematic", "open_odometry", "walls_odometry", "walls_localised"):
@@ -373,10 +380,11 @@ def markdown(out: dict) -> str:
         lines.append("")
     lines += ["| cell | difference (a - b) | success, paired | discordant pairs a / b, McNemar p | return, paired |",
               "|---|---|---|---|---|"]
-    for cell in ("visible", "invisible", "visible_seed1"):
+    for cell in ("visible", "invisible", "visible_seed1", "visible_frozen"):
         for k, v in out.get(cell, {}).get("paired", {}).items():
             s = v["success"]
-            lines.append(f"| {cell.replace('_seed1', ', seed 1')} | {k} | {100 * s['mean']:+.1f} points "
+            label = cell.replace("_seed1", ", seed 1").replace("_frozen", ", seed 0, frozen code")
+            lines.append(f"| {label} | {k} | {100 * s['mean']:+.1f} points "
                          f"[{100 * s['ci95'][0]:+.1f}, {100 * s['ci95'][1]:+.1f}] | {s['only_first']} / "
                          f"{s['only_second']}, p = {s['mcnemar_exact_p']:.3g} | {_ci(v['discounted_return'], 4)} |")
     for k, v in out.get("pooled_all_cells", {}).items():
