@@ -32,14 +32,26 @@ def git_commit(repo: Path = _REPO) -> str:
         return "unknown"
 
 
-def git_dirty(repo: Path = _REPO) -> bool | None:
-    """True when tracked files differ from the commit (None outside a git checkout)."""
+def git_modified_files(repo: Path = _REPO) -> list[str] | None:
+    """Tracked files that differ from the commit (None outside a git checkout)."""
     try:
         out = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=repo,
                              capture_output=True, text=True, check=True).stdout
     except (subprocess.CalledProcessError, FileNotFoundError, NotADirectoryError):
         return None
-    return bool(out.strip())
+    return [line[3:] for line in out.splitlines() if line.strip()]
+
+
+def git_dirty(repo: Path = _REPO) -> bool | None:
+    """True when tracked files differ from the commit (None outside a git checkout)."""
+    files = git_modified_files(repo)
+    return None if files is None else bool(files)
+
+
+def code_state() -> dict:
+    """The code a process runs: commit, dirty flag and the modified tracked files (read once, when called)."""
+    files = git_modified_files()
+    return {"commit": git_commit(), "dirty": None if files is None else bool(files), "modified_files": files}
 
 
 def machine_info() -> dict:

@@ -6,6 +6,7 @@ import math
 import pytest
 
 from twin.eval.run_folder import RunFolderError, atomic_write_text, config_differences, open_run_folder
+from twin.provenance import code_state, git_dirty, git_modified_files
 
 CONFIG = {"policy": "orca", "seed": 3, "world": {"humans": 5, "radius_m": 4.0}}
 
@@ -31,6 +32,26 @@ def test_fresh_folder_appends_then_finishes_with_the_summary_last(tmp_path):
     assert rows[0] == "episode_id,success,time_s" and [r.split(",")[0] for r in rows[1:]] == ["0", "1", "2"]
     assert sorted(p.name for p in out.iterdir()) == ["config.json", "episodes.csv", "episodes.jsonl",
                                                       "provenance.json", "summary.json"]
+    prov = json.loads((out / "provenance.json").read_text())
+    assert prov["wall_s"] == 1.0
+    assert prov["code"] == code_state()  # commit, dirty flag and modified files of the code that ran
+
+
+def test_code_state_names_the_modified_tracked_files(tmp_path):
+    import subprocess
+
+    repo = tmp_path / "repo"
+    repo.mkdir()
+    run = lambda *a: subprocess.run(["git", *a], cwd=repo, check=True, capture_output=True)  # noqa: E731
+    run("init", "-q")
+    (repo / "a.py").write_text("x = 1\n")
+    run("add", "a.py")
+    run("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "a")
+    assert git_modified_files(repo) == [] and not git_dirty(repo)
+    (repo / "a.py").write_text("x = 2\n")
+    (repo / "untracked.py").write_text("")
+    assert git_modified_files(repo) == ["a.py"] and git_dirty(repo)
+    assert git_modified_files(tmp_path / "nowhere") is None
 
 
 def test_a_folder_with_results_is_not_replaced_without_asking(tmp_path):

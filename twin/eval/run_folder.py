@@ -46,7 +46,7 @@ from pathlib import Path
 from typing import Any
 
 from twin.paths import OutputPathError, check_output_dir
-from twin.provenance import atomic_write_text, json_default
+from twin.provenance import atomic_write_text, code_state, json_default
 
 
 class RunFolderError(ValueError):
@@ -123,6 +123,8 @@ class RunFolder:
         self._fsync = fsync
         self._lock_fd = lock_fd
         self._journal = open(self.journal_path, "a", newline="")
+        #: The code this process runs, read when the folder is opened (before any episode of this segment).
+        self.code = code_state()
 
     @property
     def journal_path(self) -> Path:
@@ -169,7 +171,8 @@ class RunFolder:
         writer.writerows(rows)
         atomic_write_text(self.table_path, buf.getvalue())
         if provenance is not None:
-            atomic_write_json(self.path / PROVENANCE_FILE, provenance)
+            # Which code made the episodes this process ran: a dirty tree's numbers need its modified files.
+            atomic_write_json(self.path / PROVENANCE_FILE, {"code": self.code, **provenance})
         out = atomic_write_json(self.path / SUMMARY_FILE, {**summary, "config": self.config})
         self.close()
         return out
