@@ -301,13 +301,15 @@ class Tracker:
         hold = ~self._confirmed & (time_s - self._born < cfg.reid_delay_s)
         if not hold.any():
             return hold
-        _, xs, _, _ = self._candidates(time_s)
-        if not len(xs):
-            return np.zeros_like(hold)
-        for i in np.flatnonzero(hold):
-            d = np.hypot(xs[:, 0] - self._x[i, 0], xs[:, 1] - self._x[i, 1])
-            hold[i] = bool((d <= cfg.reid_near_m).any())
-        return hold
+        # The candidates' predicted positions only (their covariances are not needed to hold a track).
+        if self._lost:
+            lost = np.array([x for _, x, _, _ in self._lost])
+            dt = time_s - np.array([t for _, _, _, t in self._lost])
+            lost_pos = lost[:, 0:2] + dt[:, None] * lost[:, 2:4]
+        else:
+            lost_pos = _NO_POS
+        return _hold_kernel(self._x, self._confirmed, self._last_hit, hold, time_s, cfg.reid_coast_s, lost_pos,
+                            cfg.reid_near_m ** 2)
 
     def _reid(self, new_rows: np.ndarray, alive: np.ndarray, time_s: float) -> None:
         """Joint assignment of newly confirmed tracks to re-identification candidates (position and velocity)."""
@@ -406,6 +408,30 @@ def _q_matrix(dt: float, q: float) -> np.ndarray:
 
 
 # -- compiled kernels (numba, cache=True): the per-track arithmetic, without numpy's per-call overhead ----------
+
+
+_NO_POS = np.zeros((0, 2))
+
+
+@njit(cache=True)
+def _hold_kernel(x, confirmed, last_hit, hold, time_s, coast_s, lost_pos, near2):
+    """`hold` kept where a held track lies within sqrt(near2) of a candidate: a live confirmed track coasting
+    for at least `coast_s` (its state is already predicted to now) or a lost track's predicted position."""
+    out = np.zeros(hold.shape[0], np.bool_)
+    for i in range(hold.shape[0]):
+        if not hold[i]:
+            continue
+        for j in range(x.shape[0]):
+            if confirmed[j] and time_s - last_hit[j] >= coast_s:
+                if (x[j, 0] - x[i, 0]) ** 2 + (x[j, 1] - x[i, 1]) ** 2 <= near2:
+                    out[i] = True
+                    break
+        if not out[i]:
+            for k in range(lost_pos.shape[0]):
+                if (lost_pos[k, 0] - x[i, 0]) ** 2 + (lost_pos[k, 1] - x[i, 1]) ** 2 <= near2:
+                    out[i] = True
+                    break
+    return out
 
 
 @njit(cache=True)
