@@ -27,6 +27,9 @@ from pathlib import Path
 import numpy as np
 import typer
 
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # this checkout's twin and policies, not an installed copy's
+
 from twin.contracts import Command
 from twin.crowd.scenarios import ScenarioConfig, episode_scenario
 from twin.geometry import robot_from_world

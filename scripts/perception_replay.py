@@ -24,7 +24,9 @@ from pathlib import Path
 import numpy as np
 import typer
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # this checkout's twin and policies, not an installed copy's
+sys.path.insert(0, str(ROOT / "scripts"))  # bench_perception
 
 from twin.contracts import Command, LaserScan  # noqa: E402
 from twin.crowd.scenarios import ScenarioConfig, episode_scenario  # noqa: E402
