@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -88,8 +89,13 @@ def test_killed_eval_resumes_to_the_uninterrupted_result(tmp_path_factory, tmp_p
     ref = reference("orca", tmp_path_factory)
     rng = np.random.default_rng(seed)
     out = tmp_path / "run"
-    code = _kill_at_random_point("orca", out, sig, rng, batch_size=int(rng.choice([8, 16, 24])))
-    assert code in (0, 130, -signal.SIGKILL)
+    for _attempt in range(3):
+        code = _kill_at_random_point("orca", out, sig, rng, batch_size=int(rng.choice([8, 16, 24])))
+        assert code in (0, 130, -signal.SIGKILL)
+        if 0 < len(_journal_ids(out)) < EPISODES and code != 0:
+            break  # the kill landed mid-run
+        # The signal came after the last episode was journalled (a fast or idle moment): inject again.
+        shutil.rmtree(out)
     kept = _check_resumes("orca", ref, out, batch_size=int(rng.choice([5, 64])))
     assert 0 < kept < EPISODES and code != 0  # the kill landed mid-run
 
