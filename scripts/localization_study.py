@@ -1,9 +1,9 @@
 """Measurements behind results/validate/localization.md (the LiDAR localiser against the arena's walls).
 
-    python results/validate/localization.py extent      # where ORCA pedestrians go (open arena, circle and square)
-    python results/validate/localization.py bench       # replayed twin scans: error and cost per localiser setting
-    python results/validate/localization.py perception-cost   # the perception step: open vs walls vs localised
-    python results/validate/localization.py report      # closed loop: the run folders of runs/loc (see the .md)
+    python scripts/localization_study.py extent      # where ORCA pedestrians go (open arena, circle and square)
+    python scripts/localization_study.py bench       # replayed twin scans: error and cost per localiser setting
+    python scripts/localization_study.py perception-cost   # the perception step: open vs walls vs localised
+    python scripts/localization_study.py report      # closed loop: the run folders of runs/loc (see the .md)
 
 Each part writes its section into results/validate/localization.json (the other sections are kept).
 One process, one core; every random draw is keyed by (seed, episode) as in `twin validate`.
@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 OUT = ROOT / "results" / "validate" / "localization.json"
 RUNS = ROOT / "runs" / "loc"
