@@ -73,7 +73,8 @@ def _shapes_scene(tilt_deg: float, seed: int) -> mujoco.MjModel:
         pos = (d * math.cos(a), d * math.sin(a), rng.uniform(0.0, 0.9))
         euler = " ".join(f"{x:.2f}" for x in rng.uniform(-180.0, 180.0, 3))
         size = " ".join(f"{x:.3f}" for x in rng.uniform(0.05, 0.14 if near else 0.6, 3))
-        parts.append(f'<geom type="{kind}" size="{size}" pos="{pos[0]:.3f} {pos[1]:.3f} {pos[2]:.3f}" euler="{euler}"/>')
+        where = " ".join(f"{v:.3f}" for v in pos)
+        parts.append(f'<geom type="{kind}" size="{size}" pos="{where}" euler="{euler}"/>')
     return mujoco.MjModel.from_xml_string(f"""<mujoco><compiler angle="degree"/><option timestep="0.005"/>
         <worldbody><geom type="plane" size="0 0 1"/>
         <body name="rover" pos="0 0 0.4" euler="{tilt_deg} {0.5 * tilt_deg} 0"><site name="lidar"/></body>

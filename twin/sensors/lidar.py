@@ -69,7 +69,6 @@ from twin.validation import (
 )
 from twin.world.layers import LIDAR_GEOMGROUP
 
-
 #: Beams per culling chunk of the ray scene (34 degrees): 4 to 16 chunks a scan cost about the same at 20
 #: pedestrians, 8 the least (twin.sensors.ray_scene).
 CULL_CHUNK_BEAMS = 135
@@ -214,7 +213,8 @@ class Lidar:
             self._rays.sync(data)
             self._rays.cast(pnts, vec, self._cast_bounds, geom, dist, cfg.range_max_m)
         else:
-            pnts = origin + self._dt_chunk[:, None] * lin if cfg.model_skew else np.tile(origin, (len(self._dt_chunk), 1))
+            k = len(self._dt_chunk)
+            pnts = origin + self._dt_chunk[:, None] * lin if cfg.model_skew else np.tile(origin, (k, 1))
             flat = vec.reshape(-1)
             for k in range(len(self._bounds) - 1):
                 i0, i1 = int(self._bounds[k]), int(self._bounds[k + 1])
