@@ -19,7 +19,6 @@ settings behind it to ``<out stem>_details.json`` and a figure of one scan to ``
 from __future__ import annotations
 
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -33,6 +32,7 @@ sys.path.insert(0, str(ROOT))  # this checkout's twin and policies, not an insta
 from twin.contracts import Command
 from twin.crowd.scenarios import ScenarioConfig, episode_scenario
 from twin.geometry import robot_from_world
+from twin.loop import body_command
 from twin.navstate import build_navstate
 from twin.perception.detection import DetectorConfig, detect
 from twin.perception.estimate import EstimatorConfig, estimate_navstate
@@ -53,6 +53,13 @@ def _orca_policy():
     from policies.baselines import OrcaPolicy  # the script ties the packages together; twin never imports policies
 
     return OrcaPolicy()
+
+
+def orca_command(policy, state, truth) -> Command:
+    """The driving policy's world-frame velocity for `state` as a body-frame command at the true heading
+    (no yaw hold: wz 0)."""
+    yaw = float(truth.robot_pose_world[2])
+    return body_command(np.asarray(policy.act(state)[0], np.float64), yaw, yaw, 0.0)
 
 
 def run_episode(world: TwinWorld, scenario, lidar_config: LidarConfig, detector: DetectorConfig,
@@ -78,10 +85,7 @@ def run_episode(world: TwinWorld, scenario, lidar_config: LidarConfig, detector:
             state = build_navstate(truth.robot_pose_world[:2], truth.robot_vel_world[:2], goal,
                                    truth.human_pos_world, truth.human_vel_world, np.full(n, radius),
                                    v_pref=1.0, robot_radius=scenario.robot_radius)
-            vel = policy.act(state)[0]
-            yaw = truth.robot_pose_world[2]
-            c, s = math.cos(yaw), math.sin(yaw)
-            command = Command(vx=float(c * vel[0] + s * vel[1]), vy=float(-s * vel[0] + c * vel[1]), wz=0.0)
+            command = orca_command(policy, state, truth)
         step = world.step(command, period)
         if step.failure is not None:
             raise RuntimeError(f"physics failure: {step.failure.cause}")

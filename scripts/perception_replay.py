@@ -17,7 +17,6 @@ pedestrian's visible fraction over the preceding 2 s), to look at the data befor
 from __future__ import annotations
 
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -50,7 +49,7 @@ def record(dir: Path = typer.Option(Path("runs/replay")), humans: list[int] = ty
            episodes: int = typer.Option(4), seed: int = typer.Option(0), seconds: float = typer.Option(14.0),
            noise: str = typer.Option("default")) -> None:
     import torch
-    from bench_perception import POLICY_PERIOD_S, _orca_policy
+    from bench_perception import POLICY_PERIOD_S, _orca_policy, orca_command
 
     from twin.sensors.lidar import Lidar, LidarConfig, LidarNoise
     from twin.world.pedestrians import pedestrian_name
@@ -82,10 +81,7 @@ def record(dir: Path = typer.Option(Path("runs/replay")), humans: list[int] = ty
                     state = build_navstate(truth.robot_pose_world[:2], truth.robot_vel_world[:2], goal,
                                            truth.human_pos_world, truth.human_vel_world, np.full(n, radius),
                                            v_pref=1.0, robot_radius=scenario.robot_radius)
-                    vel = policy.act(state)[0]
-                    yaw = truth.robot_pose_world[2]
-                    c, s = math.cos(yaw), math.sin(yaw)
-                    command = Command(vx=float(c * vel[0] + s * vel[1]), vy=float(-s * vel[0] + c * vel[1]), wz=0.0)
+                    command = orca_command(policy, state, truth)
                 step = world.step(command, period)
                 truth = step.truth
                 scan = lidar.scan()

@@ -103,8 +103,9 @@ def _match(a: np.ndarray, b: np.ndarray, max_dist: float) -> tuple[np.ndarray, n
     """
     if len(a) == 0 or len(b) == 0:
         return _NO_PAIRS, _NO_PAIRS
-    r, c, d = _gated_pairs(np.ascontiguousarray(a, np.float64), np.ascontiguousarray(b, np.float64), max_dist)
-    if d is None:
+    r, c, conflict, d = _gated_pairs_kernel(np.ascontiguousarray(a, np.float64), np.ascontiguousarray(b, np.float64),
+                                            max_dist)
+    if not conflict:
         return r, c
     r, c = linear_sum_assignment(d)
     ok = d[r, c] <= max_dist
@@ -114,15 +115,10 @@ def _match(a: np.ndarray, b: np.ndarray, max_dist: float) -> tuple[np.ndarray, n
 _NO_PAIRS = np.zeros(0, np.int64)
 
 
-def _gated_pairs(a, b, max_dist):
-    """The pairs within `max_dist` and None when none competes; else empty pairs and the cost matrix (distance
-    where gated, 1e6 elsewhere) for the Hungarian method."""
-    r, c, conflict, d = _gated_pairs_kernel(a, b, max_dist)
-    return (r, c, None) if not conflict else (r, c, d)
-
-
 @njit(cache=True)
 def _gated_pairs_kernel(a, b, max_dist):
+    """The pairs within `max_dist` when none competes with another (conflict False); else no pairs, conflict
+    True and the cost matrix for the Hungarian method (distance where gated, 1e6 elsewhere)."""
     n, m = a.shape[0], b.shape[0]
     d = np.empty((n, m))
     row_hits = np.zeros(n, np.int64)

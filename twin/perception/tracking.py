@@ -218,22 +218,18 @@ class Tracker:
                                               matched_trk, time_s, cfg.confirm_hits, cfg.max_coast_s,
                                               cfg.max_seen_empty_scans, x0, y0, c, s, ranges, amin, inc,
                                               self._occluded, cfg.occluded_margin_m, hold)
-        if cfg.reid_delay_s > 0.0:
-            dead = self._confirmed & ~alive
-            for i in np.flatnonzero(dead):
+        if cfg.reid_delay_s > 0.0 or cfg.relink_window_s > 0.0:
+            # Confirmed tracks that died this scan are remembered for relink_window_s.
+            for i in np.flatnonzero(self._confirmed & ~alive):
                 self._lost.append((int(self._ids[i]), self._x[i].copy(), self._p[i].copy(), time_s))
             if self._lost:
                 self._lost = [e for e in self._lost if time_s - e[3] <= cfg.relink_window_s]
             if newly_confirmed.any():
-                self._reid(np.flatnonzero(newly_confirmed & alive), alive, time_s)
-        elif cfg.relink_window_s > 0.0:
-            dead = self._confirmed & ~alive
-            for i in np.flatnonzero(dead):
-                self._lost.append((int(self._ids[i]), self._x[i].copy(), self._p[i].copy(), time_s))
-            if self._lost:
-                self._lost = [e for e in self._lost if time_s - e[3] <= cfg.relink_window_s]
-                if newly_confirmed.any():
-                    self._relink(np.flatnonzero(newly_confirmed & alive), time_s)
+                rows = np.flatnonzero(newly_confirmed & alive)
+                if cfg.reid_delay_s > 0.0:
+                    self._reid(rows, alive, time_s)  # lost and coasting tracks are candidates
+                elif self._lost:
+                    self._relink(rows, time_s)
         if not alive.all():
             self._keep(alive)
             matched_trk = matched_trk[alive]
