@@ -140,6 +140,61 @@ def _open_folder(out: Path | None, resolved: dict, *, overwrite: bool, resume: b
         raise typer.BadParameter(str(exc), param_hint="--out") from exc
 
 
+#: Help of `--tracker` (validate and render).
+TRACKER_HELP = ("Tracker setting NAME=VALUE of the LiDAR perception (a field of twin.perception.tracking."
+                "TrackerConfig, e.g. report_occluded_s=2 or gate_m=0.5), repeatable; --perception lidar only.")
+
+
+def _tracker_config(items: list[str], perception: str) -> tuple:
+    """(TrackerConfig, {name: value}) of the `--tracker NAME=VALUE` options; a bad one is a one-line error."""
+    import dataclasses
+    import math
+    import typing
+
+    from twin.perception.tracking import TrackerConfig
+
+    def fail(message: str) -> typer.BadParameter:
+        return typer.BadParameter(message, param_hint="--tracker")
+
+    if not items:
+        return TrackerConfig(), {}
+    if perception != "lidar":
+        raise fail(f"applies to --perception lidar only (--perception {perception} has no tracker)")
+    types = typing.get_type_hints(TrackerConfig)
+    names = [f.name for f in dataclasses.fields(TrackerConfig) if f.init]
+    overrides: dict = {}
+    for item in items:
+        name, sep, text = (part.strip() for part in item.partition("="))
+        if not sep or not name:
+            raise fail(f"takes NAME=VALUE, got {item!r}")
+        if name not in names:
+            raise fail(f"unknown tracker setting {name!r}; valid: {', '.join(names)}")
+        if name in overrides:
+            raise fail(f"{name} is given twice")
+        kind = types[name]
+        try:
+            if kind is bool:
+                words = {"true": True, "1": True, "yes": True, "on": True,
+                         "false": False, "0": False, "no": False, "off": False}
+                value = words[text.lower()]
+            elif kind is int:
+                value = int(text)
+            elif kind is float:
+                value = float(text)
+                if not math.isfinite(value):
+                    raise ValueError
+            else:
+                raise fail(f"{name} ({kind}) cannot be set from the command line")
+        except (KeyError, ValueError) as exc:
+            what = {bool: "true or false", int: "an integer", float: "a finite number"}[kind]
+            raise fail(f"{name} takes {what}, got {text!r}") from exc
+        overrides[name] = value
+    try:
+        return TrackerConfig(**overrides), overrides
+    except (ValueError, TypeError) as exc:
+        raise fail(str(exc)) from exc
+
+
 def _print_summary(summary: dict, title: str) -> None:
     table = Table(title=title)
     table.add_column("metric")
@@ -345,6 +400,7 @@ def validate_cmd(
                                       help="With --perception lidar and --arena walls: correct the wheel odometry "
                                       "by scan matching against the walls (tracking, NavState and command heading "
                                       "use the localised pose); off: raw odometry."),
+    tracker: list[str] = typer.Option([], help=TRACKER_HELP),
 ) -> None:
     """Validate a policy in the MuJoCo twin's closed loop (perception, latency, wheels, physics)."""
     from policies.base import make_policy, policy_options
@@ -363,6 +419,7 @@ def validate_cmd(
                                  (arena, ("open", "walls"), "--arena")):
         if value not in allowed:
             raise typer.BadParameter(f"{value!r} is not one of {', '.join(allowed)}", param_hint=hint)
+    tracker_cfg, tracker_overrides = _tracker_config(tracker, perception)
     try:
         latency = LatencyModel.parse(device_profile)
     except ValueError as exc:
@@ -392,7 +449,7 @@ def validate_cmd(
             arena_cfg = ArenaConfig(half_size_m=arena_half_size, walls=True) if arena == "walls" else ArenaConfig()
             cfg = LoopConfig(scenario=ScenarioConfig(kind=scenario, num_humans=humans), robot_visible=not invisible,
                              wheels=wheels, perception=perception, latency=latency, arena=arena_cfg,
-                             localization=localization)
+                             localization=localization, tracker=tracker_cfg)
         except ValueError as exc:
             raise typer.BadParameter(str(exc), param_hint="--arena-half-size" if "arena" in str(exc).lower()
                                      else None) from exc
@@ -447,9 +504,14 @@ def validate_cmd(
                       f"{scenario} {humans} humans | {'invisible' if invisible else 'visible'} | "
                       + (f"walls at {arena_half_size:g} m, localisation {'on' if cfg.localizing else 'off'} | "
                          if arena == "walls" else "")
-                      + f"{episodes} episodes, seed {seed}")
+                      + _tracker_title(tracker_overrides) + f"{episodes} episodes, seed {seed}")
     if folder is not None:
         console.print(f"wrote {folder.path / 'summary.json'} and {folder.table_path}")
+
+
+def _tracker_title(overrides: dict) -> str:
+    """The `--tracker` overrides as a title part ('' without any)."""
+    return f"tracker {', '.join(f'{k}={v}' for k, v in overrides.items())} | " if overrides else ""
 
 
 def _print_validation(summary: dict, title: str) -> None:
@@ -508,6 +570,7 @@ def render_cmd(
     rerun: Path | None = typer.Option(None, help="Also write a rerun recording (.rrd) of the episode here."),
     nfe: int | None = typer.Option(None, min=1, help="Function evaluations per action (learned policies)."),
     checkpoint: Path | None = typer.Option(None, help="Weights stem (.safetensors/.json) instead of the shipped ones."),
+    tracker: list[str] = typer.Option([], help=TRACKER_HELP),
 ) -> None:
     """Render one closed-loop episode of a policy in the MuJoCo twin to an MP4 (offscreen, with overlays)."""
     from policies.base import make_policy
@@ -530,10 +593,12 @@ def render_cmd(
         vconf = VideoConfig(width=width, height=height, camera=camera, every=every, overlays=overlays, lidar=lidar)
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--camera" if "camera" in str(exc) else None) from exc
+    tracker_cfg, _ = _tracker_config(tracker, perception)
     options = {k: v for k, v in (("nfe", nfe), ("checkpoint", checkpoint)) if v is not None}
     try:
         cfg = LoopConfig(scenario=ScenarioConfig(kind=scenario, num_humans=humans), robot_visible=not invisible,
-                         wheels=wheels, perception=perception, latency=LatencyModel.parse(device_profile))
+                         wheels=wheels, perception=perception, latency=LatencyModel.parse(device_profile),
+                         tracker=tracker_cfg)
         make_estimator(cfg)
         pol = make_policy(policy, **options)
         check_scenes(cfg, seed, [episode])

@@ -83,6 +83,7 @@ from twin.latency import LatencyModel
 from twin.navstate import build_navstate
 from twin.noise import EpisodeNoise
 from twin.perception.localization import LocalizerConfig
+from twin.perception.tracking import TrackerConfig
 from twin.validation import integer_ratio
 from twin.world.arena import ArenaConfig
 
@@ -145,6 +146,8 @@ class LoopConfig:
     #: the localised pose. False (or an open arena): raw wheel odometry, as before.
     localization: bool = True
     localizer: LocalizerConfig = field(default_factory=LocalizerConfig)
+    #: The LiDAR perception's tracker (``twin.perception.tracking``; unused with ground-truth perception).
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
 
     def __post_init__(self) -> None:
         from twin.world.rover_model import DEFAULT_PHYSICS_DT_S
@@ -172,6 +175,8 @@ class LoopConfig:
             raise ValueError(f"LoopConfig.localization must be a bool, got {self.localization!r}")
         if not isinstance(self.localizer, LocalizerConfig):
             raise ValueError(f"LoopConfig.localizer must be a LocalizerConfig, got {type(self.localizer).__name__}")
+        if not isinstance(self.tracker, TrackerConfig):
+            raise ValueError(f"LoopConfig.tracker must be a TrackerConfig, got {type(self.tracker).__name__}")
         if self.arena.walls:
             reach = self.scenario_reach_m()
             if reach + WALL_CLEARANCE_M > self.arena.half_size_m:
@@ -252,6 +257,8 @@ class LoopConfig:
             # so earlier run folders still resume.
             for k in ("arena", "localization", "localizer"):
                 out.pop(k)
+        if self.tracker == TrackerConfig():
+            out.pop("tracker")  # likewise: the default tracker leaves earlier run folders resumable
         out["physics_dt_s"] = self.dt_s
         out["rates_hz"] = self.rates()
         return out
@@ -392,7 +399,7 @@ class LidarEstimator:
     def __init__(self, config: LoopConfig):
         from twin.perception.detection import DetectorConfig
         from twin.perception.estimate import EstimatorConfig
-        from twin.perception.tracking import Tracker, TrackerConfig
+        from twin.perception.tracking import Tracker
         from twin.sensors.lidar import LidarConfig
 
         self.config = config
@@ -400,7 +407,7 @@ class LidarEstimator:
         self.lidar_config.check_physics_step(config.dt_s)
         self.detector_config = DetectorConfig()
         self.estimator_config = EstimatorConfig(max_humans=config.max_humans, v_pref_m_s=config.rules.v_pref_mps)
-        self.tracker = Tracker(TrackerConfig())
+        self.tracker = Tracker(config.tracker)
         self.lidar = None
         self.metrics_s = 0.0
         self.lidar_s = 0.0

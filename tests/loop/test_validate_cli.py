@@ -112,3 +112,79 @@ def test_run_folder_refuses_to_overwrite_and_resume_after_a_kill_loses_and_dupli
                 "velocity_tracking_rmse_m_s", "latency_mean_s", "deadline_miss_rate"):
         assert key in summary
     assert summary["config"]["loop_config"]["rates_hz"]["perception_hz"] == 40.0
+
+
+@pytest.mark.parametrize("args, hint", [
+    (["--tracker", "no_such_field=1"], "unknown tracker setting 'no_such_field'"),
+    (["--tracker", "gate_m"], "takes NAME=VALUE"),
+    (["--tracker", "=1"], "takes NAME=VALUE"),
+    (["--tracker", "gate_m=wide"], "gate_m takes a finite number"),
+    (["--tracker", "gate_m=inf"], "gate_m takes a finite number"),
+    (["--tracker", "confirm_hits=2.5"], "confirm_hits takes an integer"),
+    (["--tracker", "gate_m=-0.5"], "TrackerConfig.gate_m must be"),
+    (["--tracker", "confirm_hits=0"], "TrackerConfig.confirm_hits must be"),
+    (["--tracker", "gate_m=0.5", "--tracker", "gate_m=0.6"], "given twice"),
+    (["--tracker", "gate_m=0.5", "--perception", "ground-truth"], "--perception lidar only"),
+])
+def test_bad_tracker_option_is_a_one_line_tracker_error(args, hint):
+    result = CliRunner().invoke(app, ["validate", *FAST, "--policy", "orca", *args])
+    assert result.exit_code == 2, result.output
+    assert "--tracker" in result.output and hint in result.output, result.output
+    assert "Traceback" not in result.output
+
+
+def test_unknown_tracker_setting_lists_the_valid_names():
+    from dataclasses import fields
+
+    import typer
+
+    from twin.cli import _tracker_config
+    from twin.perception.tracking import TrackerConfig
+
+    with pytest.raises(typer.BadParameter) as info:
+        _tracker_config(["gate=1"], "lidar")
+    assert info.value.param_hint == "--tracker"
+    for f in fields(TrackerConfig):
+        assert f.name in info.value.message
+
+
+def test_tracker_override_reaches_the_loops_tracker_config_json_and_title_and_resume_checks_it(tmp_path,
+                                                                                              monkeypatch):
+    import twin.loop
+
+    built = []
+    real = twin.loop.make_estimator
+
+    def spy(config):
+        est = real(config)
+        built.append(est)
+        return est
+
+    monkeypatch.setattr(twin.loop, "make_estimator", spy)
+    out = tmp_path / "run"
+    args = ["validate", *FAST, "--policy", "orca", "--episodes", "1", "--out", str(out)]
+    result = CliRunner().invoke(app, [*args, "--tracker", "report_occluded_s=2", "--tracker", "gate_m=0.5"])
+    assert result.exit_code == 0, result.output
+    assert "report_occluded_s=2.0" in result.output and "gate_m=0.5" in result.output  # the table's title
+    # Every estimator built, the one the episode ran with included, has the overridden tracker.
+    assert len(built) >= 2
+    for est in built:
+        assert est.tracker.config.report_occluded_s == 2.0 and est.tracker.config.gate_m == 0.5
+        assert est.tracker.config.max_coast_s == 2.0  # the rest stays at the defaults
+    stored = json.loads((out / "config.json").read_text())["loop_config"]["tracker"]
+    assert stored["report_occluded_s"] == 2.0 and stored["gate_m"] == 0.5 and stored["confirm_hits"] == 3
+    for other in (["--tracker", "gate_m=0.6", "--tracker", "report_occluded_s=2"], []):
+        resumed = CliRunner().invoke(app, [*args, "--resume", *other])
+        assert resumed.exit_code == 2 and "differs" in resumed.output, (other, resumed.output)
+
+
+def test_loop_config_serialises_a_tracker_override_and_leaves_the_default_out():
+    from twin.loop import LoopConfig, make_estimator
+    from twin.perception.tracking import TrackerConfig
+
+    assert "tracker" not in LoopConfig().to_dict()  # run folders from before the field still resume
+    cfg = LoopConfig(perception="lidar", tracker=TrackerConfig(confirm_hits=2))
+    assert cfg.to_dict()["tracker"]["confirm_hits"] == 2
+    assert make_estimator(cfg).tracker.config is cfg.tracker
+    with pytest.raises(ValueError, match="LoopConfig.tracker must be a TrackerConfig"):
+        LoopConfig(tracker={"confirm_hits": 2})
