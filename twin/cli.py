@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Annotated
 
 import typer
 from rich.console import Console
@@ -11,6 +12,19 @@ from rich.table import Table
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Validate crowd-navigation policies: kinematic CrowdNav world and MuJoCo twin.")
 console = Console()
+
+#: The arena options of `twin validate` and `twin render` (defaults in the signatures: open, 10 m, on).
+ArenaOption = Annotated[str, typer.Option(
+    help="'open' (CrowdNav's wall-less floor, the default) or 'walls' (a closed square of half size "
+    "--arena-half-size: a map the LiDAR can localise against).")]
+ArenaHalfSizeOption = Annotated[float, typer.Option(
+    help="Half size of the walled arena, m (walls on |x|, |y| = this); must clear the scenario's starts and "
+    "goals by 1 m (circle: >= 5.8 m, square: >= 11.3 m).")]
+LocalizationOption = Annotated[bool, typer.Option(
+    "--localization/--no-localization", help="With --perception lidar and --arena walls: correct the wheel "
+    "odometry by scan matching against the walls (tracking, NavState and command heading use the localised "
+    "pose); off: raw odometry.")]
+ARENAS = ("open", "walls")
 
 
 @app.callback()
@@ -391,15 +405,9 @@ def validate_cmd(
     video: Path | None = typer.Option(None, help="MP4 of every episode run, in order (top-down, overlays; "
                                       "see `twin render` for one episode with more options)."),
     rerun: Path | None = typer.Option(None, help="Rerun recording (.rrd) of every episode run."),
-    arena: str = typer.Option("open", help="'open' (CrowdNav's wall-less floor, the default) or 'walls' (a closed "
-                              "square of half size --arena-half-size: a map the LiDAR can localise against)."),
-    arena_half_size: float = typer.Option(10.0, help="Half size of the walled arena, m (walls on |x|, |y| = this); "
-                                          "must clear the scenario's starts and goals by 1 m (circle: >= 5.8 m, "
-                                          "square: >= 11.3 m)."),
-    localization: bool = typer.Option(True, "--localization/--no-localization",
-                                      help="With --perception lidar and --arena walls: correct the wheel odometry "
-                                      "by scan matching against the walls (tracking, NavState and command heading "
-                                      "use the localised pose); off: raw odometry."),
+    arena: ArenaOption = "open",
+    arena_half_size: ArenaHalfSizeOption = 10.0,
+    localization: LocalizationOption = True,
     tracker: list[str] = typer.Option([], help=TRACKER_HELP),
 ) -> None:
     """Validate a policy in the MuJoCo twin's closed loop (perception, latency, wheels, physics)."""
@@ -407,18 +415,15 @@ def validate_cmd(
     from twin.crowd.scenarios import CrowdPlacementError, ScenarioConfig
     from twin.eval.run_folder import RunFolderError, check_run_folder
     from twin.latency import PROFILES, LatencyModel
-    from twin.loop import LoopConfig, check_scenes, make_estimator, validate
+    from twin.loop import check_scenes, make_estimator, validate
     from twin.noise import check_seed
     from twin.provenance import machine_info
-    from twin.world.arena import ArenaConfig
 
-    for value, allowed, hint in ((scenario, ("circle", "square"), "--scenario"),
-                                 (perception, ("ground-truth", "lidar"), "--perception"),
-                                 (wheels, ("rollers", "fast"), "--wheels"),
-                                 (runtime, ("auto", "numpy", "torch"), "--runtime"),
-                                 (arena, ("open", "walls"), "--arena")):
-        if value not in allowed:
-            raise typer.BadParameter(f"{value!r} is not one of {', '.join(allowed)}", param_hint=hint)
+    _check_choices((scenario, ("circle", "square"), "--scenario"),
+                   (perception, ("ground-truth", "lidar"), "--perception"),
+                   (wheels, ("rollers", "fast"), "--wheels"),
+                   (runtime, ("auto", "numpy", "torch"), "--runtime"),
+                   (arena, ARENAS, "--arena"))
     tracker_cfg, tracker_overrides = _tracker_config(tracker, perception)
     try:
         latency = LatencyModel.parse(device_profile)
@@ -445,14 +450,9 @@ def validate_cmd(
         pol = make_policy(policy, **options)
         if (nfe is not None or sampler is not None) and not _uses_function_evaluations(policy, options):
             raise ValueError(f"--nfe/--sampler do not apply to {policy!r}: it is analytic (no function evaluations)")
-        try:
-            arena_cfg = ArenaConfig(half_size_m=arena_half_size, walls=True) if arena == "walls" else ArenaConfig()
-            cfg = LoopConfig(scenario=ScenarioConfig(kind=scenario, num_humans=humans), robot_visible=not invisible,
-                             wheels=wheels, perception=perception, latency=latency, arena=arena_cfg,
-                             localization=localization, tracker=tracker_cfg)
-        except ValueError as exc:
-            raise typer.BadParameter(str(exc), param_hint="--arena-half-size" if "arena" in str(exc).lower()
-                                     else None) from exc
+        cfg = _loop_config(arena, arena_half_size, localization,
+                           scenario=ScenarioConfig(kind=scenario, num_humans=humans), robot_visible=not invisible,
+                           wheels=wheels, perception=perception, latency=latency, tracker=tracker_cfg)
         make_estimator(cfg)
     except (ValueError, TypeError, OSError) as exc:  # bad options, missing or damaged checkpoint
         raise typer.BadParameter(str(exc)) from exc
@@ -507,6 +507,27 @@ def validate_cmd(
                       + _tracker_title(tracker_overrides) + f"{episodes} episodes, seed {seed}")
     if folder is not None:
         console.print(f"wrote {folder.path / 'summary.json'} and {folder.table_path}")
+
+
+def _check_choices(*checks: tuple) -> None:
+    """(value, allowed, option) triples: a value not allowed is a one-line error of its option."""
+    for value, allowed, hint in checks:
+        if value not in allowed:
+            raise typer.BadParameter(f"{value!r} is not one of {', '.join(allowed)}", param_hint=hint)
+
+
+def _loop_config(arena: str, arena_half_size: float, localization: bool, **fields):
+    """The LoopConfig of `fields` in the `--arena` (checked choice) with `--localization`; an arena the
+    config refuses (a bad half size, walls too close to the scenario) is an `--arena-half-size` error."""
+    from twin.loop import LoopConfig
+    from twin.world.arena import ArenaConfig
+
+    try:
+        arena_cfg = ArenaConfig(half_size_m=arena_half_size, walls=True) if arena == "walls" else ArenaConfig()
+        return LoopConfig(arena=arena_cfg, localization=localization, **fields)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--arena-half-size" if "arena" in str(exc).lower()
+                                 else None) from exc
 
 
 def _tracker_title(overrides: dict) -> str:
@@ -570,13 +591,16 @@ def render_cmd(
     rerun: Path | None = typer.Option(None, help="Also write a rerun recording (.rrd) of the episode here."),
     nfe: int | None = typer.Option(None, min=1, help="Function evaluations per action (learned policies)."),
     checkpoint: Path | None = typer.Option(None, help="Weights stem (.safetensors/.json) instead of the shipped ones."),
+    arena: ArenaOption = "open",
+    arena_half_size: ArenaHalfSizeOption = 10.0,
+    localization: LocalizationOption = True,
     tracker: list[str] = typer.Option([], help=TRACKER_HELP),
 ) -> None:
     """Render one closed-loop episode of a policy in the MuJoCo twin to an MP4 (offscreen, with overlays)."""
     from policies.base import make_policy
     from twin.crowd.scenarios import CrowdPlacementError, ScenarioConfig
     from twin.latency import LatencyModel
-    from twin.loop import LoopConfig, check_scenes, make_estimator
+    from twin.loop import check_scenes, make_estimator
     from twin.paths import OutputPathError, check_output_file
     from twin.viz.video import GLBackendError, VideoConfig, render_episode, select_backend
 
@@ -593,12 +617,14 @@ def render_cmd(
         vconf = VideoConfig(width=width, height=height, camera=camera, every=every, overlays=overlays, lidar=lidar)
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--camera" if "camera" in str(exc) else None) from exc
+    _check_choices((arena, ARENAS, "--arena"))
     tracker_cfg, _ = _tracker_config(tracker, perception)
     options = {k: v for k, v in (("nfe", nfe), ("checkpoint", checkpoint)) if v is not None}
     try:
-        cfg = LoopConfig(scenario=ScenarioConfig(kind=scenario, num_humans=humans), robot_visible=not invisible,
-                         wheels=wheels, perception=perception, latency=LatencyModel.parse(device_profile),
-                         tracker=tracker_cfg)
+        cfg = _loop_config(arena, arena_half_size, localization,
+                           scenario=ScenarioConfig(kind=scenario, num_humans=humans), robot_visible=not invisible,
+                           wheels=wheels, perception=perception, latency=LatencyModel.parse(device_profile),
+                           tracker=tracker_cfg)
         make_estimator(cfg)
         pol = make_policy(policy, **options)
         check_scenes(cfg, seed, [episode])

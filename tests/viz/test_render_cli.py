@@ -53,3 +53,39 @@ def test_bad_tracker_option_is_a_tracker_error(tmp_path, rendered, args, hint):
     res = _render(tmp_path, *args)
     assert res.exit_code == 2 and "--tracker" in res.output and hint in res.output, res.output
     assert not rendered
+
+
+def _geom_names(cfg) -> set[str]:
+    import mujoco
+
+    from twin.world.scene import compile_scene
+
+    model = compile_scene(cfg.world_config().scene)
+    return {mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, i) or "" for i in range(model.ngeom)}
+
+
+WALLS = {"wall_north", "wall_south", "wall_east", "wall_west"}
+
+
+def test_arena_walls_renders_a_walled_scene_that_localises(tmp_path, rendered):
+    assert _render(tmp_path, "--perception", "lidar", "--arena", "walls", "--arena-half-size", "7").exit_code == 0
+    assert _render(tmp_path, "--perception", "lidar", "--arena", "walls", "--no-localization").exit_code == 0
+    assert _render(tmp_path, "--perception", "lidar").exit_code == 0
+    walled, raw, open_floor = rendered
+    assert walled.arena.walls and walled.arena.half_size_m == 7.0 and walled.localizing
+    assert raw.arena.half_size_m == 10.0 and not raw.localizing  # validate's default half size, odometry only
+    assert not open_floor.arena.walls
+    assert WALLS <= _geom_names(walled)
+    assert not WALLS & _geom_names(open_floor)
+
+
+@pytest.mark.parametrize("args, hint", [
+    (["--arena", "moat"], "'moat' is not one of open, walls"),
+    (["--arena", "walls", "--arena-half-size", "3"], "--arena-half-size"),  # inside the circle's starts
+    (["--arena", "walls", "--arena-half-size", "-1"], "--arena-half-size"),
+    (["--arena", "walls", "--arena-half-size", "nan"], "--arena-half-size"),
+])
+def test_bad_arena_is_a_one_line_error(tmp_path, rendered, args, hint):
+    res = _render(tmp_path, *args)
+    assert res.exit_code == 2 and hint in res.output and "Traceback" not in res.output, res.output
+    assert not rendered
