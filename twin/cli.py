@@ -67,33 +67,21 @@ def eval_cmd(
     from policies.base import make_policy
     from twin.crowd.kinematic import WorldConfig
     from twin.crowd.scenarios import CrowdPlacementError, ScenarioConfig
-    from twin.eval.run_folder import RunFolderError, check_run_folder
     from twin.eval.runner import evaluate, run_in_folder
-    from twin.noise import check_seed
 
     # Every check before any work: arguments, then the output folder, then the policy.
     if world != "kinematic":
         raise typer.BadParameter(f"unknown world {world!r}; available: kinematic", param_hint="--world")
     if scenario not in ("circle", "square"):
         raise typer.BadParameter(f"scenario must be 'circle' or 'square', got {scenario!r}", param_hint="--scenario")
-    try:
-        check_seed(seed)
-    except ValueError as exc:
-        raise typer.BadParameter(str(exc), param_hint="--seed") from exc
+    _check_seed(seed)
     for value, hint in ((circle_radius, "--circle-radius"), (square_width, "--square-width")):
         if not (math.isfinite(value) and value > 0):
             raise typer.BadParameter(f"must be a finite length > 0 m, got {value}", param_hint=hint)
-    if out is None and (overwrite or resume):
-        raise typer.BadParameter("--overwrite and --resume need --out", param_hint="--out")
-    if out is not None:
-        try:
-            check_run_folder(out, overwrite=overwrite, resume=resume)
-        except RunFolderError as exc:
-            raise typer.BadParameter(str(exc), param_hint="--out") from exc
-    options = {k: v for k, v in (("nfe", nfe), ("sampler", sampler), ("checkpoint", checkpoint)) if v is not None}
+    _check_out(out, overwrite=overwrite, resume=resume)
+    options = _policy_options(nfe=nfe, sampler=sampler, checkpoint=checkpoint)
     try:
-        if (nfe is not None or sampler is not None) and not _uses_function_evaluations(policy, options):
-            given = [n for n, v in (("--nfe", nfe), ("--sampler", sampler)) if v is not None]
+        if given := _inapplicable_options(policy, options):
             raise ValueError(f"{' and '.join(given)} {'does' if len(given) == 1 else 'do'} not apply to "
                              f"{policy!r}: it is analytic (no function evaluations, nothing sampled)")
         pol = make_policy(policy, **options)
@@ -105,10 +93,7 @@ def eval_cmd(
     except (ValueError, TypeError, OSError) as exc:  # bad options or config, missing or damaged checkpoint
         raise typer.BadParameter(str(exc)) from exc
     resolved = {
-        "world": world, "policy": policy,
-        "policy_options": {k: str(v) if isinstance(v, Path) else v for k, v in options.items()},
-        "nfe": getattr(pol, "nfe", None), "sampler": getattr(pol, "sampler", None),
-        "weights_sha256": getattr(pol, "metadata", {}).get("weights_sha256"),
+        "world": world, "policy": policy, **_policy_provenance(pol, options),
         "episodes": episodes, "seed": seed, "world_config": replace(cfg, num_envs=1).to_dict(),
     }
     folder = _open_folder(out, resolved, overwrite=overwrite, resume=resume)
@@ -122,12 +107,7 @@ def eval_cmd(
     except CrowdPlacementError as exc:
         raise typer.BadParameter(str(exc), param_hint="--humans") from exc
     except KeyboardInterrupt:
-        if folder is None:
-            console.print("interrupted: nothing saved (no --out)")
-        else:
-            console.print(f"interrupted: {len(folder.records)} of {episodes} episodes are saved in {out}; "
-                          "the same command with --resume continues")
-        raise typer.Exit(130) from None
+        raise _interrupted(None if folder is None else len(folder.records), episodes, out) from None
     _print_summary(result.summary, title=f"{policy} | {scenario} {humans} humans | "
                    f"{'invisible' if invisible else 'visible'} | {episodes} episodes, seed {seed}")
     if folder is not None:
@@ -140,6 +120,57 @@ def _uses_function_evaluations(policy: str, options: dict) -> bool:
 
     base = {k: v for k, v in options.items() if k == "checkpoint"}
     return bool(getattr(make_policy(policy, **base), "nfe", 0))
+
+
+def _inapplicable_options(policy: str, options: dict) -> list[str]:
+    """The given --nfe / --sampler (of `options`) when `policy` has no function evaluations, else []."""
+    given = [f"--{k}" for k in ("nfe", "sampler") if k in options]
+    return given if given and not _uses_function_evaluations(policy, options) else []
+
+
+def _policy_options(**options) -> dict:
+    """The policy options given (--nfe, --sampler, --checkpoint: those not None)."""
+    return {k: v for k, v in options.items() if v is not None}
+
+
+def _policy_provenance(pol, options: dict) -> dict:
+    """What a run folder's config records of the policy: its options as given, NFE, sampler, weights."""
+    return {"policy_options": {k: str(v) if isinstance(v, Path) else v for k, v in options.items()},
+            "nfe": getattr(pol, "nfe", None), "sampler": getattr(pol, "sampler", None),
+            "weights_sha256": getattr(pol, "metadata", {}).get("weights_sha256")}
+
+
+def _check_seed(seed: int) -> None:
+    """A seed outside [0, 2**63) is a one-line `--seed` error."""
+    from twin.noise import check_seed
+
+    try:
+        check_seed(seed)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--seed") from exc
+
+
+def _check_out(out: Path | None, *, overwrite: bool, resume: bool) -> None:
+    """Before any work: --overwrite / --resume need --out, and --out must be a usable run folder."""
+    if out is None and (overwrite or resume):
+        raise typer.BadParameter("--overwrite and --resume need --out", param_hint="--out")
+    if out is not None:
+        from twin.eval.run_folder import RunFolderError, check_run_folder
+
+        try:
+            check_run_folder(out, overwrite=overwrite, resume=resume)
+        except RunFolderError as exc:
+            raise typer.BadParameter(str(exc), param_hint="--out") from exc
+
+
+def _interrupted(saved: int | None, episodes: int, out: Path | None) -> typer.Exit:
+    """Says what an interrupted run kept (`saved` episodes in --out; None without it); exit status 130."""
+    if out is None:
+        console.print("interrupted: nothing saved (no --out)")
+    else:
+        console.print(f"interrupted: {saved} of {episodes} episodes are saved in {out}; "
+                      "the same command with --resume continues")
+    return typer.Exit(130)
 
 
 def _open_folder(out: Path | None, resolved: dict, *, overwrite: bool, resume: bool):
@@ -236,13 +267,9 @@ def drive_cmd(
     """One closed-loop twin episode (a one-episode `twin validate`), by default straight at the goal."""
     from policies.base import make_policy
     from twin.latency import LatencyModel
-    from twin.noise import check_seed
     from twin.paths import OutputPathError, check_output_file, check_video_backend
 
-    try:
-        check_seed(seed)
-    except ValueError as exc:
-        raise typer.BadParameter(str(exc), param_hint="--seed") from exc
+    _check_seed(seed)
     if video is not None:  # before the simulation, not after it
         try:
             check_output_file(video, suffixes=(".mp4",))
@@ -413,10 +440,8 @@ def validate_cmd(
     """Validate a policy in the MuJoCo twin's closed loop (perception, latency, wheels, physics)."""
     from policies.base import make_policy, policy_options
     from twin.crowd.scenarios import CrowdPlacementError, ScenarioConfig
-    from twin.eval.run_folder import RunFolderError, check_run_folder
     from twin.latency import PROFILES, LatencyModel
     from twin.loop import check_scenes, make_estimator, validate
-    from twin.noise import check_seed
     from twin.provenance import machine_info
 
     _check_choices((scenario, ("circle", "square"), "--scenario"),
@@ -430,25 +455,16 @@ def validate_cmd(
     except ValueError as exc:
         raise typer.BadParameter(f"{exc} (profiles: {', '.join(PROFILES)}, fixed as fixed:SECONDS)",
                                  param_hint="--device-profile") from exc
-    try:
-        check_seed(seed)
-    except ValueError as exc:
-        raise typer.BadParameter(str(exc), param_hint="--seed") from exc
-    if out is None and (overwrite or resume):
-        raise typer.BadParameter("--overwrite and --resume need --out", param_hint="--out")
-    if out is not None:
-        try:
-            check_run_folder(out, overwrite=overwrite, resume=resume)
-        except RunFolderError as exc:
-            raise typer.BadParameter(str(exc), param_hint="--out") from exc
-    options = {k: v for k, v in (("nfe", nfe), ("sampler", sampler), ("checkpoint", checkpoint)) if v is not None}
+    _check_seed(seed)
+    _check_out(out, overwrite=overwrite, resume=resume)
+    options = _policy_options(nfe=nfe, sampler=sampler, checkpoint=checkpoint)
     try:
         if "runtime" in policy_options(policy):
             options["runtime"] = "torch" if runtime == "torch" else "numpy"
         elif runtime == "numpy":
             raise ValueError(f"--runtime numpy does not apply to {policy!r}: it has one runtime")
         pol = make_policy(policy, **options)
-        if (nfe is not None or sampler is not None) and not _uses_function_evaluations(policy, options):
+        if _inapplicable_options(policy, options):
             raise ValueError(f"--nfe/--sampler do not apply to {policy!r}: it is analytic (no function evaluations)")
         cfg = _loop_config(arena, arena_half_size, localization,
                            scenario=ScenarioConfig(kind=scenario, num_humans=humans), robot_visible=not invisible,
@@ -469,10 +485,7 @@ def validate_cmd(
     except CrowdPlacementError as exc:
         raise typer.BadParameter(str(exc), param_hint="--humans") from exc
     resolved = {
-        "command": "validate", "policy": policy,
-        "policy_options": {k: str(v) if isinstance(v, Path) else v for k, v in options.items()},
-        "nfe": getattr(pol, "nfe", None), "sampler": getattr(pol, "sampler", None),
-        "weights_sha256": getattr(pol, "metadata", {}).get("weights_sha256"),
+        "command": "validate", "policy": policy, **_policy_provenance(pol, options),
         "episodes": episodes, "seed": seed, "loop_config": cfg.to_dict(),
     }
     observers = _viz_observers(video, rerun)
@@ -492,12 +505,7 @@ def validate_cmd(
     except KeyboardInterrupt:
         for o in observers:
             o.close()
-        if folder is None:
-            console.print("interrupted: nothing saved (no --out)")
-        else:
-            console.print(f"interrupted: {len(folder.done)} of {episodes} episodes are saved in {out}; "
-                          "the same command with --resume continues")
-        raise typer.Exit(130) from None
+        raise _interrupted(None if folder is None else len(folder.done), episodes, out) from None
     for o in observers:
         o.close()
     _print_validation(result.summary, title=f"{policy} | twin {wheels} | {perception} | {device_profile} latency | "
@@ -619,7 +627,7 @@ def render_cmd(
         raise typer.BadParameter(str(exc), param_hint="--camera" if "camera" in str(exc) else None) from exc
     _check_choices((arena, ARENAS, "--arena"))
     tracker_cfg, _ = _tracker_config(tracker, perception)
-    options = {k: v for k, v in (("nfe", nfe), ("checkpoint", checkpoint)) if v is not None}
+    options = _policy_options(nfe=nfe, checkpoint=checkpoint)
     try:
         cfg = _loop_config(arena, arena_half_size, localization,
                            scenario=ScenarioConfig(kind=scenario, num_humans=humans), robot_visible=not invisible,
