@@ -123,8 +123,8 @@ def main(argv: list[str] | None = None) -> int:
             "max_ms": float(np.median([r.max() for r in reps])),
             "nfe": int(policies[name].nfe), "registry": reg,
             "options": {**opts, **({"runtime": "numpy"} if name.endswith("[numpy]") else {})},
-            "repeats": [{"mean_ms": float(r.mean()), "p50_ms": float(np.median(r)), "p99_ms": float(np.percentile(r, 99)), "max_ms": float(r.max())}
-                        for r in reps]}
+            "repeats": [{"mean_ms": float(r.mean()), "p50_ms": float(np.median(r)),
+                         "p99_ms": float(np.percentile(r, 99)), "max_ms": float(r.max())} for r in reps]}
     if "teacher_qsm" in out["policies"]:
         ref = out["policies"]["teacher_qsm"]["mean_ms"]
         out["speedup_vs_teacher_qsm_mean"] = {

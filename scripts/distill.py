@@ -130,7 +130,8 @@ def run(args, teacher_meta: dict) -> int:
     sha = teacher_meta["weights_sha256"]
     run_dir = args.run_dir or ROOT / "runs" / "distill" / (sha[:12] + ("_quick" if args.quick else ""))
     run_dir.mkdir(parents=True, exist_ok=True)
-    ship_dir = args.ship_dir if args.ship_dir is not None else (None if args.quick else ROOT / "policies" / "checkpoints")
+    ship_dir = args.ship_dir if args.ship_dir is not None else \
+        (None if args.quick else ROOT / "policies" / "checkpoints")
     iterations = args.iterations or (300 if args.quick else 10_000)
     prior_iterations = args.prior_iterations or (iterations if args.quick else 20_000)
     eval_every = args.eval_every or max(iterations // 4, 1)
@@ -182,7 +183,8 @@ def run(args, teacher_meta: dict) -> int:
             return validation_eval(StudentPolicy(_clone(model), name=kind), eval_episodes)
         return on_eval
 
-    def train_head(stage: str, model: Student, module, loss_fn, keys, iters: int, after_step=None) -> tuple[list, float]:
+    def train_head(stage: str, model: Student, module, loss_fn, keys, iters: int,
+                   after_step=None) -> tuple[list, float]:
         train, val = split(keys)
         cfg = FitConfig(iterations=iters, batch_size=args.batch_size, log_every=max(iters // 40, 1),
                         eval_every=eval_every, save_every=max(iters // 10, 1))
@@ -240,7 +242,8 @@ def run(args, teacher_meta: dict) -> int:
                   "paired_action": label_paired(teacher, data["embedding"], x_t, seed=data_cfg.seed),
                   "paired_ode_action": label_paired(teacher, data["embedding"], x_t, seed=data_cfg.seed,
                                                     sampler="ddim")}
-        _save_npz(paired_path, paired, {"teacher_sha256": sha, "prior": best, "wall_s": round(time.perf_counter() - t0, 1)})
+        _save_npz(paired_path, paired,
+                  {"teacher_sha256": sha, "prior": best, "wall_s": round(time.perf_counter() - t0, 1)})
     if paired_path.is_file():
         data.update(_load_npz(paired_path, sha)[0])
 

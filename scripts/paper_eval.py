@@ -130,7 +130,7 @@ def paired(a: list[dict], b: list[dict], key: str) -> dict:
     ids_a = [r["episode_id"] for r in a]
     if ids_a != [r["episode_id"] for r in b]:
         raise ValueError("paired differences need the same episodes")
-    d = mean_ci([x[key] - y[key] for x, y in zip(a, b)])
+    d = mean_ci([x[key] - y[key] for x, y in zip(a, b, strict=True)])
     return {"mean": d["mean"], "lo": d["ci95"][0], "hi": d["ci95"][1]}
 
 
@@ -244,14 +244,14 @@ def trajectories(scenes, labels, rollouts: int, seed: int, out: Path) -> list[Pa
         fig, axes = plt.subplots(rows_n, cols, figsize=(4.2 * cols, 4.2 * rows_n), squeeze=False)
         for ax in axes.flat[len(labels):]:
             ax.axis("off")
-        for ax, lab in zip(axes.flat, labels):
+        for ax, lab in zip(axes.flat, labels, strict=False):
             policy = load(lab)
             world = KinematicWorld(WorldConfig(scenario=ScenarioConfig(kind=kind, num_humans=n), visibility=vis,
                                                num_envs=rollouts, autoreset=False))
             obs = world.reset(seed=seed, episode_ids=np.full(rollouts, episode))
             # One numpy generator for the batch: the same scene, a different noise draw in every slot.
             gen = np.random.default_rng([seed, episode, 3])
-            robot, humans, alive, outcome = [world.robot_pos.copy()], [world.human_pos.copy()], [world.active.copy()], {}
+            robot, humans, alive = [world.robot_pos.copy()], [world.human_pos.copy()], [world.active.copy()]
             while not world.all_done:
                 obs, *_, info = world.step(policy.act(obs, generator=gen))
                 robot.append(world.robot_pos.copy())
@@ -305,7 +305,7 @@ def curves(run_dir: Path, out: Path) -> Path:
         axes[0].plot(it, np.array(loss) - loss[-1], label=stage)
         pts = [(int(r["iteration"]), float(r["val_success"])) for r in rows if r.get("val_success")]
         if pts:
-            axes[1].plot(*zip(*pts), marker="o", label=stage)
+            axes[1].plot(*zip(*pts, strict=True), marker="o", label=stage)
     axes[0].set_yscale("symlog", linthresh=1e-3)
     axes[0].set_xlabel("iteration")
     axes[0].set_ylabel("held-out loss minus its final value")

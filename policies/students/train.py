@@ -97,7 +97,7 @@ class ConsistencyLoss:
 
     @torch.no_grad()
     def after_step(self, model: Student) -> None:
-        for p_t, p in zip(self.target.parameters(), model.field.parameters()):
+        for p_t, p in zip(self.target.parameters(), model.field.parameters(), strict=True):
             p_t.lerp_(p, 1.0 - self.ema)
 
 

@@ -151,7 +151,8 @@ def test_consistency_is_identity_at_the_clean_level():
     torch.testing.assert_close(out, x)
     loss = ConsistencyLoss(m, (99, 50, 0))
     path = torch.randn(32, 4, 2)
-    assert float(loss(m, {"embedding": torch.randn(32, 8), "ode_path": path}, torch.Generator().manual_seed(0)).detach()) >= 0
+    batch = {"embedding": torch.randn(32, 8), "ode_path": path}
+    assert float(loss(m, batch, torch.Generator().manual_seed(0)).detach()) >= 0
 
 
 def fake_teacher(tmp_path, value: float = 0.0):
