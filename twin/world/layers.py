@@ -39,6 +39,9 @@ GROUP_PEDESTRIAN = 1
 GROUP_ROVER_VISUAL = 2
 GROUP_ROVER_COLLISION = 3
 ROVER_GROUPS = (GROUP_ROVER_VISUAL, GROUP_ROVER_COLLISION)
+#: Geoms that collide but that the LiDAR must not see: the pedestrians' body capsules in the "legs" look
+#: (``PedestrianConfig.look``), where two leg geoms stand in for them at the scan height.
+GROUP_LIDAR_HIDDEN = 4
 
 
 def ray_geomgroup(exclude: tuple[int, ...] = ROVER_GROUPS) -> np.ndarray:
@@ -48,6 +51,7 @@ def ray_geomgroup(exclude: tuple[int, ...] = ROVER_GROUPS) -> np.ndarray:
     return mask
 
 
-#: What the LiDAR sees: floor, walls, pedestrians; never the rover.
-LIDAR_GEOMGROUP = ray_geomgroup()
+#: What the LiDAR sees: floor, walls, pedestrians (body capsules or legs); never the rover, nor what sits
+#: in GROUP_LIDAR_HIDDEN (no geom does in the default "body" look, so there it is ray_geomgroup()'s mask).
+LIDAR_GEOMGROUP = ray_geomgroup(ROVER_GROUPS + (GROUP_LIDAR_HIDDEN,))
 LIDAR_GEOMGROUP.flags.writeable = False

@@ -35,7 +35,7 @@ from twin.world.calibration_store import (  # noqa: F401  (CALIBRATION_FILE, cal
     calibrated_yaw_lever,
     calibration_key,
 )
-from twin.world.pedestrians import CrowdDriver, pedestrian_name
+from twin.world.pedestrians import LEG_SIDES, CrowdDriver, leg_name, leg_poses, pedestrian_name
 from twin.world.scene import ROVER_PREFIX, SceneConfig, compile_scene
 from twin.world.stepper import run_physics
 
@@ -220,6 +220,40 @@ class TwinWorld:
         ).reshape(n, 2)
         self._geom_kind, self._geom_ped = self._classify_geoms(model, n)
         self._reportable = self._geom_kind > 0
+        self._legs = None
+        if self.config.scene.pedestrians.look == "legs" and n:
+            self._bind_legs(model, n)
+
+    def _bind_legs(self, model: mujoco.MjModel, n: int) -> None:
+        """Views of the legs' mocap poses and geom poses, (n, 2, ...) each (see twin.world.pedestrians)."""
+        mocap = [model.body_mocapid[model.body(leg_name(i, side)).id] for i in range(n) for side in LEG_SIDES]
+        geoms = [model.geom(f"{leg_name(i, side)}_geom").id for i in range(n) for side in LEG_SIDES]
+        for what, ids in (("mocap", mocap), ("geom", geoms)):
+            if ids != list(range(ids[0], ids[0] + 2 * n)):
+                raise RuntimeError(f"the legs' {what} ids are not contiguous: {ids}")
+        m0, g0, data = mocap[0], geoms[0], self.data
+        self._legs = dict(
+            mocap_pos=data.mocap_pos[m0:m0 + 2 * n].reshape(n, 2, 3),
+            mocap_quat=data.mocap_quat[m0:m0 + 2 * n].reshape(n, 2, 4),
+            geom_xpos=data.geom_xpos[g0:g0 + 2 * n].reshape(n, 2, 3),
+            geom_xmat=data.geom_xmat[g0:g0 + 2 * n].reshape(n, 2, 9),
+            body_xpos=data.xpos,
+            bodies=np.array([model.body(pedestrian_name(i)).id for i in range(n)], dtype=np.int64),
+            heading=np.zeros(n),
+            phase=np.zeros(n),
+        )
+        for key in ("mocap_pos", "mocap_quat", "geom_xpos", "geom_xmat"):
+            if not np.shares_memory(self._legs[key], getattr(data, key)):
+                raise RuntimeError(f"the legs' {key} is not a view of MjData")
+
+    def _update_legs(self, dt: float) -> None:
+        """Advance the legs' gait by `dt` and pose them from each pedestrian's position (its body's, as the
+        kinematics last placed it, where the LiDAR sees its capsule in the body look) and velocity."""
+        legs, cfg = self._legs, self.config.scene.pedestrians
+        leg_poses(legs["body_xpos"][legs["bodies"], :2], self.data.qvel[self._ped_qvel], legs["heading"],
+                  legs["phase"], dt, cfg.gait_ref_speed_m_s, cfg.gait_ref_stride_m, cfg.gait_stride_exponent,
+                  cfg.gait_heading_min_speed_m_s, cfg.leg_lateral_m, cfg.leg_hip_height_m, cfg.leg_length_m / 2.0,
+                  legs["mocap_pos"], legs["mocap_quat"], legs["geom_xpos"], legs["geom_xmat"])
 
     @staticmethod
     def _classify_geoms(model: mujoco.MjModel, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -270,6 +304,12 @@ class TwinWorld:
         if n:
             data.qpos[self._ped_qpos] = np.asarray(scenario.human_start, dtype=np.float64)
         mujoco.mj_forward(model, data)
+        if self._legs is not None:
+            # Facing their goals, feet side by side, each at its own gait phase (golden-angle spread).
+            to_goal = np.asarray(scenario.human_goal, np.float64) - np.asarray(scenario.human_start, np.float64)
+            self._legs["heading"][:] = np.arctan2(to_goal[:, 1], to_goal[:, 0])
+            self._legs["phase"][:] = (np.arange(n) * 2.399963229728653) % (2.0 * math.pi)
+            self._update_legs(0.0)
         self.crowd.reset(scenario.human_goal, scenario.human_radius, scenario.robot_radius)
         seeds = np.random.SeedSequence(seed).spawn(1)
         self._encoder_rng = np.random.default_rng(seeds[0])
@@ -345,6 +385,8 @@ class TwinWorld:
             if self._steps % crowd_every == 0:
                 self._update_crowd()
         self.odometry.update(self.controller.counts, duration)
+        if self._legs is not None:
+            self._update_legs(duration)
         self._last = TwinStep(
             truth=self.ground_truth(), odometry_pose_world=self.odometry.pose_world,
             odometry_vel_robot=self.odometry.velocity_robot, contacts=self.contacts(),
