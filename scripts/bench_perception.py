@@ -9,6 +9,12 @@ odometry). Episode ``k`` of ``--seed`` is ``episode_scenario(config, seed, k)``.
 (40 Hz) the LiDAR scans and perception runs: ``detect`` -> ``Tracker.update`` (odometry pose) ->
 ``estimate_navstate``; ground truth goes only to ``twin.perception.metrics``.
 
+``--look legs`` runs the same episodes (scenarios, seeds, driving) with pedestrians that show the
+LiDAR two walking legs instead of the body capsule (``PedestrianConfig(look="legs")``; the physics
+is the same) and the detector's legs mode (``DetectorConfig(look="legs")``). The metrics keep their
+definitions; a pedestrian's visible fraction is then that of its two legs
+(``twin.perception.metrics.visible_fraction_legs``). The figure defaults to ``scan_20_legs.png``.
+
 Timing: medians over all scans of one crowd size, one thread: ``raycast_ms`` (``Lidar.scan``:
 ray cast, skew and noise), ``perception_ms`` (detection + tracking + NavState), ``total_ms``
 (their per-scan sum); the details file adds the same medians in thread CPU time, which a
@@ -36,11 +42,11 @@ from twin.loop import body_command
 from twin.navstate import build_navstate
 from twin.perception.detection import DetectorConfig, detect
 from twin.perception.estimate import EstimatorConfig, estimate_navstate
-from twin.perception.metrics import MetricsConfig, PerceptionMetrics, visible_fraction
+from twin.perception.metrics import MetricsConfig, PerceptionMetrics, visible_fraction, visible_fraction_legs
 from twin.perception.tracking import Tracker, TrackerConfig
 from twin.provenance import provenance, write_json
 from twin.sensors.lidar import Lidar, LidarConfig, LidarNoise
-from twin.world.pedestrians import pedestrian_name
+from twin.world.pedestrians import PedestrianConfig, leg_geom_ids, leg_points_at_height, pedestrian_name
 from twin.world.scene import SceneConfig
 from twin.world.twin_world import TwinWorld, TwinWorldConfig
 
@@ -62,14 +68,46 @@ def orca_command(policy, state, truth) -> Command:
     return body_command(np.asarray(policy.act(state)[0], np.float64), yaw, yaw, 0.0)
 
 
+class Visibility:
+    """Each pedestrian's visible fraction in the current scan (ground truth, for the metrics only): of its body
+    capsule (``visible_fraction``) or, in the legs look, of its two legs at the scan height
+    (``visible_fraction_legs``)."""
+
+    def __init__(self, world: TwinWorld, lidar: Lidar, n: int):
+        self.world, self.lidar = world, lidar
+        peds = world.config.scene.pedestrians
+        self.legs = peds.look == "legs"
+        self.radius = peds.radius_m
+        if self.legs:
+            self.leg_geom = leg_geom_ids(world.model, n)
+            self.leg_radius = peds.leg_radius_m
+        else:
+            self.ped_geom = np.array([world.model.geom(f"{pedestrian_name(i)}_geom").id for i in range(n)],
+                                     dtype=np.int64)
+        self.leg_robot = None  # (N, 2, 2) the legs' centres at the scan height, robot frame (legs look)
+
+    def __call__(self, angle_increment: float, pose: np.ndarray, gt_robot: np.ndarray) -> np.ndarray:
+        if not self.legs:
+            return visible_fraction(self.lidar.true_geom, angle_increment, self.ped_geom, gt_robot, self.radius)
+        data = self.world.data
+        z = float(data.site_xpos[self.lidar._site][2])
+        pts = leg_points_at_height(data.geom_xpos[self.leg_geom], data.geom_xmat[self.leg_geom], z)
+        self.leg_robot = robot_from_world((pts - pose[:2]).reshape(-1, 2), pose[2]).reshape(pts.shape)
+        return visible_fraction_legs(self.lidar.true_geom, angle_increment, self.leg_geom, self.leg_robot,
+                                     self.leg_radius)
+
+
 def run_episode(world: TwinWorld, scenario, lidar_config: LidarConfig, detector: DetectorConfig,
                 tracker_config: TrackerConfig, seed: int, seconds: float, policy, snapshot_at: float | None = None):
-    """One episode; returns (metrics, raycast and perception wall times, their CPU times, snapshot or None)."""
+    """One episode; returns (metrics, raycast and perception wall times, their CPU times, snapshot or None,
+    (pedestrian-scans within 8 m fully hidden: no beam on them, pedestrian-scans within 8 m))."""
     step = world.reset(scenario, seed=seed)
     lidar = Lidar(world.model, world.data, lidar_config, rng=np.random.default_rng([seed, 11]))
     n = len(scenario.human_start)
-    ped_geom = np.array([world.model.geom(f"{pedestrian_name(i)}_geom").id for i in range(n)], dtype=np.int64)
+    visibility = Visibility(world, lidar, n)
     radius = world.config.scene.pedestrians.radius_m
+    near_m = MetricsConfig().near_m
+    hidden = [0, 0]
     tracker = Tracker(tracker_config)
     metrics = PerceptionMetrics(MetricsConfig())
     estimator = EstimatorConfig(max_humans=max(n, 1))
@@ -103,17 +141,22 @@ def run_episode(world: TwinWorld, scenario, lidar_config: LidarConfig, detector:
         # Ground truth, for the metrics only.
         pose = truth.robot_pose_world
         gt_robot = robot_from_world(truth.human_pos_world - pose[:2], pose[2])
-        vis = visible_fraction(lidar.true_geom, scan.angle_increment, ped_geom, gt_robot, radius)
+        vis = visibility(scan.angle_increment, pose, gt_robot)
+        near = np.hypot(gt_robot[:, 0], gt_robot[:, 1]) <= near_m
+        hidden[0] += int(np.count_nonzero(near & (vis <= 0.0)))
+        hidden[1] += int(np.count_nonzero(near))
         metrics.add(dt_s=period, det_pos_robot=dets.pos_robot, gt_pos_robot=gt_robot, visible_fraction=vis,
                     tracks=tracks, gt_pos_world=truth.human_pos_world, gt_vel_world=truth.human_vel_world,
                     robot_pos_world=pose[:2])
         if snapshot_at is not None and snapshot is None and truth.time_s >= snapshot_at:
             snapshot = {"scan": scan, "detections": dets, "tracks": tracks, "pose_odom": step.odometry_pose_world,
                         "pose_true": pose.copy(), "gt_pos_world": truth.human_pos_world.copy(),
-                        "gt_vel_world": truth.human_vel_world.copy(), "visible": vis, "radius": radius}
+                        "gt_vel_world": truth.human_vel_world.copy(), "visible": vis, "radius": radius,
+                        "legs": None if visibility.leg_robot is None else visibility.leg_robot.copy(),
+                        "leg_radius": world.config.scene.pedestrians.leg_radius_m}
         if np.linalg.norm(pose[:2] - goal) < scenario.robot_radius:
             break
-    return metrics, t_ray, t_perc, cpu, snapshot
+    return metrics, t_ray, t_perc, cpu, snapshot, tuple(hidden)
 
 
 def plot_snapshot(snap: dict, path: Path, title: str) -> None:
@@ -141,6 +184,10 @@ def plot_snapshot(snap: dict, path: Path, title: str) -> None:
                             color="tab:green", label="ground truth (dotted: < half visible)" if i == 0 else None))
     ax.quiver(gt[:, 0], gt[:, 1], gt_vel[:, 0], gt_vel[:, 1], color="tab:green", angles="xy", scale_units="xy",
               scale=1, width=0.004)
+    if snap.get("legs") is not None:  # the legs look: each leg at the scan height
+        for i, p in enumerate(snap["legs"].reshape(-1, 2)):
+            ax.add_patch(Circle(p, snap["leg_radius"], fill=True, lw=0, color="tab:green", alpha=0.5,
+                                label="true legs at the scan height" if i == 0 else None))
     ax.scatter(dets.pos_robot[:, 0], dets.pos_robot[:, 1], marker="x", s=60, c="tab:red", label="detections",
                zorder=4)
     ax.scatter(tr_pos[conf, 0], tr_pos[conf, 1], marker="o", s=30, facecolors="none", edgecolors="tab:blue",
@@ -176,40 +223,51 @@ def main(
     seconds: float = typer.Option(14.0, min=0.5, help="Longest simulated time per episode (s)."),
     wheels: str = typer.Option("rollers", help="'rollers' or 'fast'."),
     noise: str = typer.Option("default", help="'default' (LidarNoise()) or 'off'."),
-    figure: Path = typer.Option(Path("results/perception/scan_20.png"), help="Figure of one scan."),
+    figure: Path = typer.Option(None, help="Figure of one scan (default results/perception/scan_20.png, "
+                                            "scan_20_legs.png with --look legs)."),
     figure_humans: int = typer.Option(20, help="Crowd size of the figure's episode (its first episode)."),
     figure_time_s: float = typer.Option(4.0, help="Simulated time of the figure's scan."),
+    look: str = typer.Option("body", help="What the LiDAR sees of a pedestrian: 'body' (capsule) or 'legs'."),
 ) -> None:
     if wheels not in ("rollers", "fast"):
         raise typer.BadParameter(f"--wheels must be 'rollers' or 'fast', got {wheels!r}")
     if noise not in ("default", "off"):
         raise typer.BadParameter(f"--noise must be 'default' or 'off', got {noise!r}")
+    if look not in ("body", "legs"):
+        raise typer.BadParameter(f"--look must be 'body' or 'legs', got {look!r}")
+    if figure is None:
+        figure = Path("results/perception/scan_20.png" if look == "body" else "results/perception/scan_20_legs.png")
     if any(h < 1 or h > 30 for h in humans):
         raise typer.BadParameter(f"--humans must be in 1..30, got {humans}")
     import torch
 
     torch.set_num_threads(1)
     lidar_config = LidarConfig(noise=LidarNoise() if noise == "default" else LidarNoise.off())
-    detector, tracker_config = DetectorConfig(), TrackerConfig()
+    detector, tracker_config = DetectorConfig(look=look), TrackerConfig()
+    pedestrians = PedestrianConfig(look=look)
     policy = _orca_policy()
     quality, timing, details = [], [], []
     from tqdm import tqdm
 
     for n in humans:
-        world = TwinWorld(TwinWorldConfig(scene=SceneConfig(wheels=wheels), step_s=lidar_config.period_s))
+        world = TwinWorld(TwinWorldConfig(scene=SceneConfig(wheels=wheels, pedestrians=pedestrians),
+                                          step_s=lidar_config.period_s))
         parts, ray, perc, cpu = [], [], [], []
+        hidden = np.zeros(2, np.int64)
         for k in tqdm(range(episodes), desc=f"{n} humans", leave=False):
             scenario = episode_scenario(ScenarioConfig(kind="circle", num_humans=n), seed, k)
             snap_at = figure_time_s if (n == figure_humans and k == 0) else None
-            m, r, p, c, snap = run_episode(world, scenario, lidar_config, detector, tracker_config, seed * 1000 + k,
-                                        seconds, policy, snap_at)
+            m, r, p, c, snap, hid = run_episode(world, scenario, lidar_config, detector, tracker_config,
+                                                seed * 1000 + k, seconds, policy, snap_at)
+            hidden += hid
             parts.append(m)
             ray += r
             perc += p
             cpu += c
             if snap is not None:
                 s = m.summary()
-                plot_snapshot(snap, figure, f"{n} pedestrians, seed {seed} episode {k}, t = {figure_time_s:g} s "
+                looks = "" if look == "body" else ", legs look"
+                plot_snapshot(snap, figure, f"{n} pedestrians{looks}, seed {seed} episode {k}, t = {figure_time_s:g} s "
                                             f"(episode recall {s['recall']:.3f}, precision {s['precision']:.3f})")
         summary = PerceptionMetrics.combine(parts).summary()
         quality.append({"humans": n, **{key: round(summary[key], 4) for key in QUALITY_KEYS}})
@@ -219,6 +277,8 @@ def main(
                        "total_ms": round(float(np.median(ray_ms + perc_ms)), 4)})
         details.append({"humans": n, "scans": len(ray), "track_seconds": summary["track_seconds"],
                         "counts": summary["counts"],
+                        # Pedestrian-scans within near_m with no beam on the pedestrian (its LiDAR-visible geoms).
+                        "fully_hidden_near_fraction": round(float(hidden[0] / max(hidden[1], 1)), 4),
                         "total_ms_p90": round(float(np.percentile(ray_ms + perc_ms, 90)), 4),
                         # CPU time of this thread (immune to being descheduled on a shared machine).
                         "cpu_raycast_ms": round(1e3 * float(np.median([a for a, _ in cpu])), 4),
@@ -231,7 +291,8 @@ def main(
                "command": "python " + " ".join(sys.argv)}
     write_json(out, {"quality": quality, "timing": timing, "machine": machine})
     write_json(out.with_name(out.stem + "_details.json"), {
-        "episodes": episodes, "seed": seed, "seconds": seconds, "wheels": wheels, "noise": noise,
+        "episodes": episodes, "seed": seed, "seconds": seconds, "wheels": wheels, "noise": noise, "look": look,
+        "pedestrians": repr(pedestrians),
         "lidar": repr(lidar_config), "detector": repr(detector), "tracker": repr(tracker_config),
         "metrics": repr(MetricsConfig()), "per_size": details,
     })

@@ -27,7 +27,12 @@ Definitions (per scan; sums over scans, then ratios):
   within ``near_m`` matched to no pedestrian; a track on an occluded pedestrian is neither.
 
 ``visible_fraction`` turns the LiDAR's noise-free per-beam hit ids into each pedestrian's
-unoccluded share of its angular width.
+unoccluded share of its angular width. ``visible_fraction_legs`` does the same for pedestrians in
+the "legs" look (``twin.world.pedestrians``), whose LiDAR-visible geoms are two legs: the share of
+the union of the two legs' angular widths (at the scan height) that their own surfaces fill, so a
+leg hidden behind the other leg of the same person does not count as occluded (nothing stands in
+front of that person), and a person is "half visible" when other people or objects hide at most
+half of its silhouette, as in the body look.
 """
 
 from __future__ import annotations
@@ -91,6 +96,55 @@ def _visible_fraction(true_geom, angle_increment, ped_geom, ped_pos_sensor, ped_
         # Beams the full, unoccluded silhouette spans; beams outside the field of view never hit, so
         # a pedestrian half outside it counts half hidden.
         expected = max(2.0 * half / angle_increment, 1.0)
+        out[i] = min(max(hits[i] / expected, 0.0), 1.0)
+    return out
+
+
+def visible_fraction_legs(
+    true_geom: np.ndarray, angle_increment: float, leg_geom: np.ndarray, leg_pos_sensor: np.ndarray,
+    leg_radius: float,
+) -> np.ndarray:
+    """(N,) share of the union of each pedestrian's two legs' angular widths that the legs fill (module docstring).
+
+    `leg_geom`: (N, 2) geom ids of each pedestrian's legs; `leg_pos_sensor`: (N, 2, 2) the legs' centres at the
+    scan height in the sensor frame. Outside the field of view counts as hidden.
+    """
+    return _visible_fraction_legs(np.ascontiguousarray(true_geom, np.int64), float(angle_increment),
+                                  np.ascontiguousarray(leg_geom, np.int64),
+                                  np.ascontiguousarray(leg_pos_sensor, np.float64), float(leg_radius))
+
+
+@njit(cache=True)
+def _visible_fraction_legs(true_geom, angle_increment, leg_geom, leg_pos, leg_radius):
+    n = leg_geom.shape[0]
+    top = -1
+    for i in range(n):
+        top = max(top, leg_geom[i, 0], leg_geom[i, 1])
+    who = np.full(top + 2, -1, np.int64)
+    for i in range(n):
+        who[leg_geom[i, 0]] = i
+        who[leg_geom[i, 1]] = i
+    hits = np.zeros(n)
+    for g in true_geom:
+        if 0 <= g <= top and who[g] >= 0:
+            hits[who[g]] += 1.0
+    out = np.empty(n)
+    for i in range(n):
+        lo = np.empty(2)
+        hi = np.empty(2)
+        for k in range(2):
+            d = math.hypot(leg_pos[i, k, 0], leg_pos[i, k, 1])
+            half = math.asin(min(max(leg_radius / max(d, 1e-9), 0.0), 1.0))
+            bearing = math.atan2(leg_pos[i, k, 1], leg_pos[i, k, 0])
+            lo[k], hi[k] = bearing - half, bearing + half
+        # The second interval relative to the first, on the short way round.
+        shift = (0.5 * (lo[1] + hi[1]) - 0.5 * (lo[0] + hi[0]) + math.pi) % (2.0 * math.pi) - math.pi
+        c = 0.5 * (lo[0] + hi[0]) + shift
+        h1 = 0.5 * (hi[1] - lo[1])
+        lo1, hi1 = c - h1, c + h1
+        overlap = max(0.0, min(hi[0], hi1) - max(lo[0], lo1))
+        width = (hi[0] - lo[0]) + (hi1 - lo1) - overlap
+        expected = max(width / angle_increment, 1.0)
         out[i] = min(max(hits[i] / expected, 0.0), 1.0)
     return out
 

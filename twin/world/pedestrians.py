@@ -157,6 +157,19 @@ def add_pedestrians(arena, num: int, config: PedestrianConfig) -> None:
                         rgba=list(config.leg_rgba), mass=0.0)
 
 
+def leg_geom_ids(model, num: int) -> np.ndarray:
+    """(num, 2) geom ids of the pedestrians' legs (left, right) in a compiled "legs" look model."""
+    return np.array([[model.geom(f"{leg_name(i, side)}_geom").id for side in LEG_SIDES] for i in range(num)],
+                    dtype=np.int64).reshape(num, 2)
+
+
+def leg_points_at_height(geom_xpos: np.ndarray, geom_xmat: np.ndarray, z: float) -> np.ndarray:
+    """(..., 2) where the legs' axes (geom poses (..., 3) and (..., 9)) cross the height `z` (world x, y)."""
+    axis = geom_xmat[..., [2, 5, 8]]  # local z in the world
+    t = (z - geom_xpos[..., 2]) / axis[..., 2]
+    return geom_xpos[..., :2] + t[..., None] * axis[..., :2]
+
+
 @njit(cache=True)
 def leg_poses(ped_xy, ped_vel, heading, phase, dt, ref_speed, ref_stride, exponent, min_speed, lateral,
               hip_height, half_leg, mocap_pos, mocap_quat, geom_xpos, geom_xmat):
