@@ -11,7 +11,10 @@ numbers as the benchmark, in a few seconds per crowd size instead of minutes, wh
 changes are measured on the development seeds. ``--events`` prints each identity switch (time,
 pedestrian, old and new id, the distance from the pedestrian to the old track's last position and the
 pedestrian's visible fraction over the preceding 2 s), to look at the data before building.
-``--set name=value`` overrides a ``TrackerConfig`` field.
+``--set name=value`` overrides a ``TrackerConfig`` field. ``--look legs`` (both commands) records
+pedestrians in the legs look and replays them through the detector's legs mode
+(``scripts/bench_perception.py --look legs``); its files are named ``legs_<noise>_s<seed>_h<N>_e<k>.npz``,
+next to the body look's ``<noise>_s<seed>_h<N>_e<k>.npz``.
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ from twin.crowd.scenarios import ScenarioConfig, episode_scenario  # noqa: E402
 from twin.geometry import robot_from_world  # noqa: E402
 from twin.navstate import build_navstate  # noqa: E402
 from twin.perception.detection import DetectorConfig, detect  # noqa: E402
-from twin.perception.metrics import MetricsConfig, PerceptionMetrics, visible_fraction  # noqa: E402
+from twin.perception.metrics import MetricsConfig, PerceptionMetrics  # noqa: E402
 from twin.perception.tracking import Tracker, TrackerConfig  # noqa: E402
 
 app = typer.Typer(add_completion=False)
@@ -40,19 +43,26 @@ QUALITY_KEYS = ("recall", "precision", "recall_all", "position_rmse_m", "velocit
                 "id_switches_per_100_track_s", "mota")
 
 
-def _path(root: Path, seed: int, humans: int, k: int, noise: str) -> Path:
-    return root / f"{noise}_s{seed}_h{humans}_e{k}.npz"
+def _path(root: Path, seed: int, humans: int, k: int, noise: str, look: str = "body") -> Path:
+    return root / f"{'' if look == 'body' else look + '_'}{noise}_s{seed}_h{humans}_e{k}.npz"
+
+
+def _check_look(look: str) -> str:
+    if look not in ("body", "legs"):
+        raise typer.BadParameter(f"--look must be 'body' or 'legs', got {look!r}")
+    return look
 
 
 @app.command()
 def record(dir: Path = typer.Option(Path("runs/replay")), humans: list[int] = typer.Option([5, 10, 20]),
            episodes: int = typer.Option(4), seed: int = typer.Option(0), seconds: float = typer.Option(14.0),
-           noise: str = typer.Option("default")) -> None:
+           noise: str = typer.Option("default"), look: str = typer.Option("body", help="'body' or 'legs'.")) -> None:
+    _check_look(look)
     import torch
-    from bench_perception import POLICY_PERIOD_S, _orca_policy, orca_command
+    from bench_perception import POLICY_PERIOD_S, Visibility, _orca_policy, orca_command
 
     from twin.sensors.lidar import Lidar, LidarConfig, LidarNoise
-    from twin.world.pedestrians import pedestrian_name
+    from twin.world.pedestrians import PedestrianConfig
     from twin.world.scene import SceneConfig
     from twin.world.twin_world import TwinWorld, TwinWorldConfig
 
@@ -61,13 +71,14 @@ def record(dir: Path = typer.Option(Path("runs/replay")), humans: list[int] = ty
     policy = _orca_policy()
     dir.mkdir(parents=True, exist_ok=True)
     for n in humans:
-        world = TwinWorld(TwinWorldConfig(scene=SceneConfig(wheels="rollers"), step_s=lidar_config.period_s))
+        scene = SceneConfig(wheels="rollers", pedestrians=PedestrianConfig(look=look))
+        world = TwinWorld(TwinWorldConfig(scene=scene, step_s=lidar_config.period_s))
         for k in range(episodes):
             scenario = episode_scenario(ScenarioConfig(kind="circle", num_humans=n), seed, k)
             ep_seed = seed * 1000 + k
             step = world.reset(scenario, seed=ep_seed)
             lidar = Lidar(world.model, world.data, lidar_config, rng=np.random.default_rng([ep_seed, 11]))
-            ped_geom = np.array([world.model.geom(f"{pedestrian_name(i)}_geom").id for i in range(n)], np.int64)
+            visibility = Visibility(world, lidar, n)
             radius = world.config.scene.pedestrians.radius_m
             period = lidar_config.period_s
             per_policy = round(POLICY_PERIOD_S / period)
@@ -98,10 +109,10 @@ def record(dir: Path = typer.Option(Path("runs/replay")), humans: list[int] = ty
                 rec["pose"].append(pose.copy())
                 rec["gt_pos"].append(truth.human_pos_world.copy())
                 rec["gt_vel"].append(truth.human_vel_world.copy())
-                rec["vis"].append(visible_fraction(lidar.true_geom, scan.angle_increment, ped_geom, gt_robot, radius))
+                rec["vis"].append(visibility(scan.angle_increment, pose, gt_robot))
                 if np.linalg.norm(pose[:2] - goal) < scenario.robot_radius:
                     break
-            np.savez_compressed(_path(dir, seed, n, k, noise), meta=json.dumps(meta),
+            np.savez_compressed(_path(dir, seed, n, k, noise, look), meta=json.dumps(meta),
                                 **{key: np.asarray(v) for key, v in rec.items()})
             print(f"recorded seed {seed} humans {n} episode {k}: {len(rec['time'])} scans", flush=True)
 
@@ -116,13 +127,13 @@ def _config(overrides: list[str]) -> TrackerConfig:
     return TrackerConfig(**kw)
 
 
-def replay_episode(path: Path, tracker_config: TrackerConfig, events: list | None = None) -> PerceptionMetrics:
+def replay_episode(path: Path, tracker_config: TrackerConfig, events: list | None = None,
+                   detector: DetectorConfig = DetectorConfig()) -> PerceptionMetrics:
     """Detection, tracking and metrics over one recorded episode; identity switches appended to `events`."""
     data = np.load(path)
     meta = json.loads(str(data["meta"]))
     tracker = Tracker(tracker_config)
     metrics = PerceptionMetrics(MetricsConfig())
-    detector = DetectorConfig()
     vis_hist: list[np.ndarray] = []
     last_pos: dict[int, np.ndarray] = {}
     owner: dict[int, set] = {}  # track id -> pedestrians it has been matched to
@@ -175,16 +186,20 @@ def replay_episode(path: Path, tracker_config: TrackerConfig, events: list | Non
 def replay(dir: Path = typer.Option(Path("runs/replay")), humans: list[int] = typer.Option([10, 20]),
            episodes: int = typer.Option(8), seed: list[int] = typer.Option([1, 2]),
            noise: str = typer.Option("default"), events: bool = typer.Option(False),
-           set: list[str] = typer.Option([], help="TrackerConfig overrides name=value")) -> None:
+           set: list[str] = typer.Option([], help="TrackerConfig overrides name=value"),
+           look: str = typer.Option("body", help="'body' or 'legs' (the recording's look and the detector's mode).")
+           ) -> None:
+    _check_look(look)
     cfg = _config(set)
+    detector = DetectorConfig(look=look)
     out = []
     for n in humans:
         parts, ev = [], []
         for s in seed:
             for k in range(episodes):
-                p = _path(dir, s, n, k, noise)
+                p = _path(dir, s, n, k, noise, look)
                 if p.exists():
-                    parts.append(replay_episode(p, cfg, ev if events else None))
+                    parts.append(replay_episode(p, cfg, ev if events else None, detector))
         summ = PerceptionMetrics.combine(parts).summary()
         row = {"humans": n, "episodes": len(parts), **{key: round(summ[key], 4) for key in QUALITY_KEYS},
                "switches": summ["counts"]["id_switches"], "track_s": round(summ["track_seconds"], 1)}

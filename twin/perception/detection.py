@@ -1,5 +1,8 @@
 """Person detection in one 2D scan: segmentation on range jumps, circle fitting, size gating (no ground truth).
 
+Two looks of people (``DetectorConfig.look``): "body", one circle per person at the scan height
+(steps 1-4 below), and "legs", two leg circles paired into a person (the "Legs" steps after them).
+
 API::
 
     detections = detect(scan, DetectorConfig())   # twin.contracts.Detections, robot frame
@@ -37,6 +40,40 @@ API::
 4. *Partial silhouettes* (cut by the field of view, or by a nearer object just beside the segment)
    are flagged ``partial``: their centres are biased as the occluder slides over them, and the
    tracker trusts them less.
+
+*Legs* (``look="legs"``, for pedestrians that show the LiDAR two legs at the scan height,
+``twin.world.pedestrians``; no ground truth either):
+
+1. Points and mixed pixels as above; segments cut at ``leg_segment_gap_m`` (0.12 m: one leg partly
+   behind the other is often less than 0.2 m behind it; 0.2 m missed 2.4% of the eligible people
+   at 20 pedestrians on development episodes, 0.12 m 1.6%); only segments wider than two legs
+   (``leg_blob_max_width_m``) are split at notches (``leg_split_depth_m``).
+2. A segment at most ``leg_max_width_m`` wide across the beams is a leg when a circle of
+   ``leg_radius_m`` fits it within ``leg_max_residual_m`` (started and pulled as for bodies). A
+   segment up to ``leg_blob_max_width_m`` wide (or a narrower one whose single fit failed) is two
+   legs in one segment: the split point whose two leg fits (from their centroids, each partly
+   hidden by the other) have the smallest worse residual, when both pass. Every leg is at most
+   ``leg_max_length_m`` end to end and at most ``leg_max_elongation_m`` longer end to end than
+   across the beams (a grazing wall's pieces are narrow across the beams but long: this cut false
+   legs on corridor walls 1.2 m and 2 m beside the robot from 90 and 104 to 22 and 47 per 100
+   noisy scans). Widths across the beams are the angular span at the nearest range, which a mixed
+   pixel behind a leg's edge does not stretch.
+3. Pairing: legs at most ``leg_pair_max_m`` apart may be one person. Within each group of legs
+   linked that way the pairing has as many pairs as possible, then the least sum of squared pair
+   distances (exact over subsets for up to 12 legs, nearest pair first beyond). Nearest-first
+   everywhere pairs a leg with a neighbour's closer leg and leaves both people's other legs alone
+   (35% more false detections at 20 pedestrians). A pair is a person at its midpoint; a leg left
+   alone is a person at the leg, flagged ``partial`` (its other leg is hidden, by the first one
+   or by someone else: its centre is off by up to the leg's offset, 0.14 m median). A lone leg
+   within ``leg_merge_m`` of a paired person is dropped (a piece of that person: halved the false
+   detections).
+
+Limits of the legs mode: the settings were chosen on the crossing crowd of development seed 1 at
+20 pedestrians (legs of the twin's gait, at most 0.45 m apart at 0.4 m height when walking at 1
+m/s; 0.5 m pairs them, 0.6 m mispaired more). Walls are its weak side: the background seen
+between a person's legs and the pieces of a wall at a corner or a grazing angle pass as lone legs
+(about one false leg per scan with walls 4 m away on three sides, where the body mode has none);
+the benchmark's open arena has none of them.
 
 The whole pass over the beams is one numba-compiled kernel (``cache=True``; the first call in a
 fresh environment compiles it for a few seconds), about 50 us per scan instead of the ~300 us of
