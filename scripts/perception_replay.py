@@ -128,11 +128,16 @@ def _config(overrides: list[str]) -> TrackerConfig:
 
 
 def replay_episode(path: Path, tracker_config: TrackerConfig, events: list | None = None,
-                   detector: DetectorConfig = DetectorConfig()) -> PerceptionMetrics:
-    """Detection, tracking and metrics over one recorded episode; identity switches appended to `events`."""
+                   detector: DetectorConfig = DetectorConfig(), tracker_factory=Tracker,
+                   before_update=None) -> PerceptionMetrics:
+    """Detection, tracking and metrics over one recorded episode; identity switches appended to `events`.
+
+    `tracker_factory(config)` builds the tracker; `before_update(tracker, gt_pos, gt_vel, metrics)`, when
+    given, is called before each update (``scripts/perception_oracle.py`` hands ground truth to its oracles).
+    """
     data = np.load(path)
     meta = json.loads(str(data["meta"]))
-    tracker = Tracker(tracker_config)
+    tracker = tracker_factory(tracker_config)
     metrics = PerceptionMetrics(MetricsConfig())
     vis_hist: list[np.ndarray] = []
     last_pos: dict[int, np.ndarray] = {}
@@ -143,6 +148,8 @@ def replay_episode(path: Path, tracker_config: TrackerConfig, events: list | Non
                          scan_time=meta["scan_time"], range_min=meta["range_min"], range_max=meta["range_max"],
                          ranges=data["ranges"][i])
         dets = detect(scan, detector)
+        if before_update is not None:
+            before_update(tracker, data["gt_pos"][i], data["gt_vel"][i], metrics)
         tracks = tracker.update(dets, data["odom"][i], float(data["time"][i]), scan)
         pose = data["pose"][i]
         gt_pos = data["gt_pos"][i]

@@ -74,7 +74,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
-from scipy.optimize import linear_sum_assignment
 
 from twin.contracts import Detections, LaserScan, Tracks
 from twin.validation import require_int, require_non_negative, require_positive
@@ -199,7 +198,7 @@ class Tracker:
                     det = np.flatnonzero(~matched_det)
                     if trk.size and det.size:
                         sub = cost[trk][:, det]
-                        r, cidx = linear_sum_assignment(sub)
+                        r, cidx = _assign(sub)
                         good = sub[r, cidx] < _BIG
                         matched_trk[trk[r[good]]] = True
                         matched_det[det[cidx[good]]] = True
@@ -330,7 +329,7 @@ class Tracker:
                     cost[a, b] = d2 + math.log(np.linalg.det(sm))
         if not (cost < _BIG).any():
             return
-        r, cidx = linear_sum_assignment(cost)
+        r, cidx = _assign(cost)
         taken_lost = []
         for a, b in zip(r, cidx, strict=True):
             if cost[a, b] >= _BIG:
@@ -392,6 +391,14 @@ class Tracker:
         return Tracks(stamp=t, ids=self._ids[shown], pos_world=self._x[shown, 0:2], vel_world=self._x[shown, 2:4],
                       cov=self._p[shown], confirmed=self._confirmed[shown], age_s=t - self._born[shown],
                       coast_s=coast[shown])
+
+
+def _assign(cost: np.ndarray):
+    """``scipy.optimize.linear_sum_assignment``, imported on first use: most scans need none, and importing
+    scipy.optimize would add 0.3 s to every process that imports ``twin.loop`` (sweep workers, ground-truth runs)."""
+    from scipy.optimize import linear_sum_assignment
+
+    return linear_sum_assignment(cost)
 
 
 def _q_matrix(dt: float, q: float) -> np.ndarray:
