@@ -45,8 +45,8 @@ API::
 ``twin.world.pedestrians``; no ground truth either):
 
 1. Points and mixed pixels as above; segments cut at ``leg_segment_gap_m`` (0.12 m: one leg partly
-   behind the other is often less than 0.2 m behind it; 0.2 m missed 2.4% of the eligible people
-   at 20 pedestrians on development episodes, 0.12 m 1.6%); only segments wider than two legs
+   behind the other is often less than 0.2 m behind it; 0.2 m missed 2.0% of the eligible people
+   at 20 pedestrians on two development episodes, 0.12 m 0.8%); only segments wider than two legs
    (``leg_blob_max_width_m``) are split at notches (``leg_split_depth_m``).
 2. A segment at most ``leg_max_width_m`` wide across the beams is a leg when a circle of
    ``leg_radius_m`` fits it within ``leg_max_residual_m`` (started and pulled as for bodies). A
@@ -62,10 +62,10 @@ API::
    linked that way the pairing has as many pairs as possible, then the least sum of squared pair
    distances (exact over subsets for up to 12 legs, nearest pair first beyond). Nearest-first
    everywhere pairs a leg with a neighbour's closer leg and leaves both people's other legs alone
-   (35% more false detections at 20 pedestrians). A pair is a person at its midpoint; a leg left
+   (42% more false detections at 20 pedestrians). A pair is a person at its midpoint; a leg left
    alone is a person at the leg, flagged ``partial`` (its other leg is hidden, by the first one
    or by someone else: its centre is off by up to the leg's offset, 0.14 m median). A lone leg
-   within ``leg_merge_m`` of a paired person is dropped (a piece of that person: halved the false
+   within ``leg_merge_m`` of a paired person is dropped (a piece of that person: 22% fewer false
    detections).
 
 Limits of the legs mode: the settings were chosen on the crossing crowd of development seed 1 at
