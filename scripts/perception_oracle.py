@@ -20,7 +20,8 @@ Oracles (combine them with ``--mode reid,hijack``):
   fresh id. Ids that are not candidates (expired, merged, or now following someone else) stay out
   of reach, as they are for the tracker.
 * ``hijack``: a confirmed track coasting for ``reid_coast_s`` or more may not take a detection
-  of a pedestrian other than the one it last followed (the detection starts a track instead).
+  of a pedestrian other than the one it last followed (the pair is out of its gate, so the detection
+  goes to another track or starts one).
 
 ``--window`` sets ``relink_window_s`` (the tracker's memory of lost tracks; 3 s by default), to
 see how much a longer memory could give when the decisions are right.
@@ -111,24 +112,28 @@ class OracleTracker(tracking.Tracker):
 
 @contextmanager
 def hijack_veto(get_tracker):
-    """While active, the tracker's Kalman correction refuses pairs of a long-coasting confirmed track with a
-    detection of another pedestrian (the tracker module's compiled correction is wrapped, then restored)."""
-    original = tracking._correct_kernel
+    """While active, a confirmed track coasting for ``reid_coast_s`` or more cannot be paired with a detection of
+    a pedestrian other than the one it last followed: the tracker module's compiled gating is wrapped (such
+    pairs get the out-of-gate cost, so the detection can go to another track or start one), then restored."""
+    original = tracking._gate_kernel
 
-    def correct(x, p, hits, last_hit, matched, pair, z, s_inv, time_s):
+    def gate(x, p, det_r, partial, x0, y0, c, s, var_full, var_partial, gate_chi2, gate_m2, big):
+        z, cost, s_inv = original(x, p, det_r, partial, x0, y0, c, s, var_full, var_partial, gate_chi2, gate_m2, big)
         tr = get_tracker()
         followed = tr.follower_of()
-        for t in np.flatnonzero(matched):
-            if tr._confirmed[t] and time_s - last_hit[t] >= tr.config.reid_coast_s:
-                if tr.pedestrian_at(z[pair[t]]) != followed.get(int(tr._ids[t]), -2):
-                    matched[t] = False  # the detection is born as a new track instead
-        return original(x, p, hits, last_hit, matched, pair, z, s_inv, time_s)
+        coast = tr._time - tr._last_hit
+        for t in np.flatnonzero(tr._confirmed & (coast >= tr.config.reid_coast_s)):
+            own = followed.get(int(tr._ids[t]), -2)
+            for d in np.flatnonzero(cost[t] < big):
+                if tr.pedestrian_at(z[d]) != own:
+                    cost[t, d] = big
+        return z, cost, s_inv
 
-    tracking._correct_kernel = correct
+    tracking._gate_kernel = gate
     try:
         yield
     finally:
-        tracking._correct_kernel = original
+        tracking._gate_kernel = original
 
 
 def run_cell(dir: Path, seeds: list[int], humans: int, episodes: int, modes: frozenset[str],
