@@ -42,11 +42,11 @@ from twin.loop import body_command
 from twin.navstate import build_navstate
 from twin.perception.detection import DetectorConfig, detect
 from twin.perception.estimate import EstimatorConfig, estimate_navstate
-from twin.perception.metrics import MetricsConfig, PerceptionMetrics, visible_fraction, visible_fraction_legs
+from twin.perception.metrics import MetricsConfig, PedestrianVisibility, PerceptionMetrics
 from twin.perception.tracking import Tracker, TrackerConfig
 from twin.provenance import provenance, write_json
 from twin.sensors.lidar import Lidar, LidarConfig, LidarNoise
-from twin.world.pedestrians import PedestrianConfig, leg_geom_ids, leg_points_at_height, pedestrian_name
+from twin.world.pedestrians import PedestrianConfig
 from twin.world.scene import SceneConfig
 from twin.world.twin_world import TwinWorld, TwinWorldConfig
 
@@ -68,35 +68,6 @@ def orca_command(policy, state, truth) -> Command:
     return body_command(np.asarray(policy.act(state)[0], np.float64), yaw, yaw, 0.0)
 
 
-class Visibility:
-    """Each pedestrian's visible fraction in the current scan (ground truth, for the metrics only): of its body
-    capsule (``visible_fraction``) or, in the legs look, of its two legs at the scan height
-    (``visible_fraction_legs``)."""
-
-    def __init__(self, world: TwinWorld, lidar: Lidar, n: int):
-        self.world, self.lidar = world, lidar
-        peds = world.config.scene.pedestrians
-        self.legs = peds.look == "legs"
-        self.radius = peds.radius_m
-        if self.legs:
-            self.leg_geom = leg_geom_ids(world.model, n)
-            self.leg_radius = peds.leg_radius_m
-        else:
-            self.ped_geom = np.array([world.model.geom(f"{pedestrian_name(i)}_geom").id for i in range(n)],
-                                     dtype=np.int64)
-        self.leg_robot = None  # (N, 2, 2) the legs' centres at the scan height, robot frame (legs look)
-
-    def __call__(self, angle_increment: float, pose: np.ndarray, gt_robot: np.ndarray) -> np.ndarray:
-        if not self.legs:
-            return visible_fraction(self.lidar.true_geom, angle_increment, self.ped_geom, gt_robot, self.radius)
-        data = self.world.data
-        z = float(data.site_xpos[self.lidar._site][2])
-        pts = leg_points_at_height(data.geom_xpos[self.leg_geom], data.geom_xmat[self.leg_geom], z)
-        self.leg_robot = robot_from_world((pts - pose[:2]).reshape(-1, 2), pose[2]).reshape(pts.shape)
-        return visible_fraction_legs(self.lidar.true_geom, angle_increment, self.leg_geom, self.leg_robot,
-                                     self.leg_radius)
-
-
 def run_episode(world: TwinWorld, scenario, lidar_config: LidarConfig, detector: DetectorConfig,
                 tracker_config: TrackerConfig, seed: int, seconds: float, policy, snapshot_at: float | None = None):
     """One episode; returns (metrics, raycast and perception wall times, their CPU times, snapshot or None,
@@ -104,7 +75,7 @@ def run_episode(world: TwinWorld, scenario, lidar_config: LidarConfig, detector:
     step = world.reset(scenario, seed=seed)
     lidar = Lidar(world.model, world.data, lidar_config, rng=np.random.default_rng([seed, 11]))
     n = len(scenario.human_start)
-    visibility = Visibility(world, lidar, n)
+    visibility = PedestrianVisibility(world.model, world.data, lidar, world.config.scene.pedestrians, n)
     radius = world.config.scene.pedestrians.radius_m
     near_m = MetricsConfig().near_m
     hidden = [0, 0]
@@ -141,7 +112,7 @@ def run_episode(world: TwinWorld, scenario, lidar_config: LidarConfig, detector:
         # Ground truth, for the metrics only.
         pose = truth.robot_pose_world
         gt_robot = robot_from_world(truth.human_pos_world - pose[:2], pose[2])
-        vis = visibility(scan.angle_increment, pose, gt_robot)
+        vis = visibility(pose, gt_robot)
         near = np.hypot(gt_robot[:, 0], gt_robot[:, 1]) <= near_m
         hidden[0] += int(np.count_nonzero(near & (vis <= 0.0)))
         hidden[1] += int(np.count_nonzero(near))

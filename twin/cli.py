@@ -25,6 +25,11 @@ LocalizationOption = Annotated[bool, typer.Option(
     "odometry by scan matching against the walls (tracking, NavState and command heading use the localised "
     "pose); off: raw odometry.")]
 ARENAS = ("open", "walls")
+#: `--pedestrian-look` of `twin validate` and `twin render` (LoopConfig.pedestrian_look; default body).
+PedestrianLookOption = Annotated[str, typer.Option(
+    help="What the LiDAR sees of a pedestrian: 'body' (the 0.3 m capsule, CrowdNav's disc) or 'legs' (two "
+    "walking legs at the scan height; the body still collides). The detector and the perception metrics follow.")]
+PEDESTRIAN_LOOKS = ("body", "legs")
 
 
 @app.callback()
@@ -436,6 +441,7 @@ def validate_cmd(
     arena_half_size: ArenaHalfSizeOption = 10.0,
     localization: LocalizationOption = True,
     tracker: list[str] = typer.Option([], help=TRACKER_HELP),
+    pedestrian_look: PedestrianLookOption = "body",
 ) -> None:
     """Validate a policy in the MuJoCo twin's closed loop (perception, latency, wheels, physics)."""
     from policies.base import make_policy, policy_options
@@ -448,7 +454,8 @@ def validate_cmd(
                    (perception, ("ground-truth", "lidar"), "--perception"),
                    (wheels, ("rollers", "fast"), "--wheels"),
                    (runtime, ("auto", "numpy", "torch"), "--runtime"),
-                   (arena, ARENAS, "--arena"))
+                   (arena, ARENAS, "--arena"),
+                   (pedestrian_look, PEDESTRIAN_LOOKS, "--pedestrian-look"))
     tracker_cfg, tracker_overrides = _tracker_config(tracker, perception)
     try:
         latency = LatencyModel.parse(device_profile)
@@ -468,7 +475,8 @@ def validate_cmd(
             raise ValueError(f"--nfe/--sampler do not apply to {policy!r}: it is analytic (no function evaluations)")
         cfg = _loop_config(arena, arena_half_size, localization,
                            scenario=ScenarioConfig(kind=scenario, num_humans=humans), robot_visible=not invisible,
-                           wheels=wheels, perception=perception, latency=latency, tracker=tracker_cfg)
+                           wheels=wheels, perception=perception, latency=latency, tracker=tracker_cfg,
+                           pedestrian_look=pedestrian_look)
         make_estimator(cfg)
     except (ValueError, TypeError, OSError) as exc:  # bad options, missing or damaged checkpoint
         raise typer.BadParameter(str(exc)) from exc
@@ -512,6 +520,7 @@ def validate_cmd(
                       f"{scenario} {humans} humans | {'invisible' if invisible else 'visible'} | "
                       + (f"walls at {arena_half_size:g} m, localisation {'on' if cfg.localizing else 'off'} | "
                          if arena == "walls" else "")
+                      + (f"pedestrians: {pedestrian_look} look | " if pedestrian_look != "body" else "")
                       + _tracker_title(tracker_overrides) + f"{episodes} episodes, seed {seed}")
     if folder is not None:
         console.print(f"wrote {folder.path / 'summary.json'} and {folder.table_path}")
@@ -603,6 +612,7 @@ def render_cmd(
     arena_half_size: ArenaHalfSizeOption = 10.0,
     localization: LocalizationOption = True,
     tracker: list[str] = typer.Option([], help=TRACKER_HELP),
+    pedestrian_look: PedestrianLookOption = "body",
 ) -> None:
     """Render one closed-loop episode of a policy in the MuJoCo twin to an MP4 (offscreen, with overlays)."""
     from policies.base import make_policy
@@ -625,14 +635,14 @@ def render_cmd(
         vconf = VideoConfig(width=width, height=height, camera=camera, every=every, overlays=overlays, lidar=lidar)
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--camera" if "camera" in str(exc) else None) from exc
-    _check_choices((arena, ARENAS, "--arena"))
+    _check_choices((arena, ARENAS, "--arena"), (pedestrian_look, PEDESTRIAN_LOOKS, "--pedestrian-look"))
     tracker_cfg, _ = _tracker_config(tracker, perception)
     options = _policy_options(nfe=nfe, checkpoint=checkpoint)
     try:
         cfg = _loop_config(arena, arena_half_size, localization,
                            scenario=ScenarioConfig(kind=scenario, num_humans=humans), robot_visible=not invisible,
                            wheels=wheels, perception=perception, latency=LatencyModel.parse(device_profile),
-                           tracker=tracker_cfg)
+                           tracker=tracker_cfg, pedestrian_look=pedestrian_look)
         make_estimator(cfg)
         pol = make_policy(policy, **options)
         check_scenes(cfg, seed, [episode])

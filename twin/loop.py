@@ -148,8 +148,13 @@ class LoopConfig:
     localizer: LocalizerConfig = field(default_factory=LocalizerConfig)
     #: The LiDAR perception's tracker (``twin.perception.tracking``; unused with ground-truth perception).
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    #: What the LiDAR sees of a pedestrian (``twin.world.pedestrians.PedestrianConfig.look``): "body" (the 0.3 m
+    #: capsule, CrowdNav's disc) or "legs" (two walking legs at the scan height; the capsule still collides).
+    #: The scene, the detector's mode (``DetectorConfig.look``) and the perception metrics' visible fraction follow it.
+    pedestrian_look: str = "body"
 
     def __post_init__(self) -> None:
+        from twin.world.pedestrians import LOOKS
         from twin.world.rover_model import DEFAULT_PHYSICS_DT_S
 
         if self.wheels not in DEFAULT_PHYSICS_DT_S:
@@ -177,6 +182,9 @@ class LoopConfig:
             raise ValueError(f"LoopConfig.localizer must be a LocalizerConfig, got {type(self.localizer).__name__}")
         if not isinstance(self.tracker, TrackerConfig):
             raise ValueError(f"LoopConfig.tracker must be a TrackerConfig, got {type(self.tracker).__name__}")
+        if self.pedestrian_look not in LOOKS:
+            raise ValueError(f"LoopConfig.pedestrian_look must be one of {', '.join(map(repr, LOOKS))}, got "
+                             f"{self.pedestrian_look!r}")
         if self.arena.walls:
             reach = self.scenario_reach_m()
             if reach + WALL_CLEARANCE_M > self.arena.half_size_m:
@@ -259,16 +267,20 @@ class LoopConfig:
                 out.pop(k)
         if self.tracker == TrackerConfig():
             out.pop("tracker")  # likewise: the default tracker leaves earlier run folders resumable
+        if self.pedestrian_look == "body":
+            out.pop("pedestrian_look")  # and the default look
         out["physics_dt_s"] = self.dt_s
         out["rates_hz"] = self.rates()
         return out
 
     def world_config(self):
         """The TwinWorldConfig this loop drives (one step call per perception tick)."""
+        from twin.world.pedestrians import PedestrianConfig
         from twin.world.scene import SceneConfig
         from twin.world.twin_world import TwinWorldConfig
 
-        scene = SceneConfig(wheels=self.wheels, physics_dt_s=self.dt_s, arena=self.arena)
+        scene = SceneConfig(wheels=self.wheels, physics_dt_s=self.dt_s, arena=self.arena,
+                            pedestrians=PedestrianConfig(look=self.pedestrian_look))
         return TwinWorldConfig(scene=scene, step_s=self.perception_period_s, crowd_step_s=C.CROWD_STEP_S,
                                robot_visible=self.robot_visible, human_model=self.human_model)
 
@@ -405,7 +417,7 @@ class LidarEstimator:
         self.config = config
         self.lidar_config = LidarConfig(rate_hz=config.perception_rate_hz)
         self.lidar_config.check_physics_step(config.dt_s)
-        self.detector_config = DetectorConfig()
+        self.detector_config = DetectorConfig(look=config.pedestrian_look)
         self.estimator_config = EstimatorConfig(max_humans=config.max_humans, v_pref_m_s=config.rules.v_pref_mps)
         self.tracker = Tracker(config.tracker)
         self.lidar = None
@@ -422,17 +434,17 @@ class LidarEstimator:
         self.localized_pose_world = None
 
     def reset(self, world, scenario: Scenario, first, seed: int) -> None:
-        from twin.perception.metrics import PerceptionMetrics
+        from twin.perception.metrics import PedestrianVisibility, PerceptionMetrics
         from twin.sensors.lidar import Lidar
-        from twin.world.pedestrians import pedestrian_name
 
         self.scenario = scenario
         self.lidar = Lidar(world.model, world.data, self.lidar_config, rng=np.random.default_rng(seed))
         self.tracker.reset()
         self._metrics = PerceptionMetrics()
         self._metrics.new_episode()
-        self._ped_geom = np.array([world.model.geom(f"{pedestrian_name(i)}_geom").id
-                                   for i in range(len(scenario.human_radius))], dtype=np.int64)
+        # The visible fraction of the world's own look (the body capsule, or the two legs at the scan height).
+        self._visibility = PedestrianVisibility(world.model, world.data, self.lidar, world.config.scene.pedestrians,
+                                                len(scenario.human_radius))
         self.tracks = self.tracker.tracks()
         self._scans = 0
         self.localization_status: dict[str, int] = {}
@@ -491,13 +503,11 @@ class LidarEstimator:
 
     def _score(self, truth, detections, tracks) -> None:
         from twin.geometry import goal_from_world
-        from twin.perception.metrics import visible_fraction
 
-        n = len(self._ped_geom)
+        n = self._visibility.n
         pose = truth.robot_pose_world
         gt_robot = goal_from_world(truth.human_pos_world - pose[:2], np.full(n, pose[2])) if n else np.zeros((0, 2))
-        vis = visible_fraction(self.lidar.true_geom, self.lidar.angle_increment, self._ped_geom, gt_robot,
-                               float(self.scenario.human_radius[0])) if n else np.zeros(0)
+        vis = self._visibility(pose, gt_robot) if n else np.zeros(0)
         self._metrics.add(dt_s=self.config.perception_period_s * self.config.perception_metrics_every,
                           det_pos_robot=detections.pos_robot,
                           gt_pos_robot=gt_robot, visible_fraction=vis, tracks=tracks,

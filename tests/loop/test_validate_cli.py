@@ -188,3 +188,102 @@ def test_loop_config_serialises_a_tracker_override_and_leaves_the_default_out():
     assert make_estimator(cfg).tracker.config is cfg.tracker
     with pytest.raises(ValueError, match="LoopConfig.tracker must be a TrackerConfig"):
         LoopConfig(tracker={"confirm_hits": 2})
+
+
+# ------------------------------------------------------------------------------------------ pedestrian look
+
+
+def _leg_geoms(model) -> list[str]:
+    import mujoco
+
+    names = (mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, i) or "" for i in range(model.ngeom))
+    return [n for n in names if "_leg_" in n]
+
+
+@pytest.mark.parametrize("look", ["stilts", "Legs", ""])
+def test_bad_pedestrian_look_is_a_one_line_pedestrian_look_error(look):
+    result = CliRunner().invoke(app, ["validate", *FAST, "--policy", "orca", "--pedestrian-look", look])
+    assert result.exit_code == 2, result.output
+    assert "--pedestrian-look" in result.output and "is not one of body, legs" in result.output, result.output
+    assert "Traceback" not in result.output
+
+
+def test_loop_config_pedestrian_look_is_checked_reaches_the_scene_and_is_serialised_only_when_not_default():
+    from twin.loop import LoopConfig, make_estimator
+
+    with pytest.raises(ValueError, match="LoopConfig.pedestrian_look must be one of 'body', 'legs', got 'stilts'"):
+        LoopConfig(pedestrian_look="stilts")
+    assert "pedestrian_look" not in LoopConfig().to_dict()  # run folders from before the field still resume
+    body, legs = LoopConfig(perception="lidar"), LoopConfig(perception="lidar", pedestrian_look="legs")
+    assert legs.to_dict()["pedestrian_look"] == "legs"
+    assert body.world_config().scene.pedestrians.look == "body"
+    assert legs.world_config().scene.pedestrians.look == "legs"
+    assert make_estimator(body).detector_config.look == "body"
+    assert make_estimator(legs).detector_config.look == "legs"
+
+
+def test_pedestrian_look_reaches_world_detector_config_json_and_title_and_resume_checks_it(tmp_path, monkeypatch):
+    import twin.loop
+
+    built, worlds = [], []
+    real_estimator, real_world = twin.loop.make_estimator, twin.loop.make_world
+
+    def spy_estimator(config):
+        est = real_estimator(config)
+        built.append(est)
+        return est
+
+    def spy_world(config):
+        world = real_world(config)
+        worlds.append(world)
+        return world
+
+    monkeypatch.setattr(twin.loop, "make_estimator", spy_estimator)
+    monkeypatch.setattr(twin.loop, "make_world", spy_world)
+    out = tmp_path / "run"
+    args = ["validate", *FAST, "--policy", "orca", "--episodes", "1", "--out", str(out)]
+    result = CliRunner().invoke(app, [*args, "--pedestrian-look", "legs"])
+    assert result.exit_code == 0, result.output
+    assert "pedestrians: legs look" in " ".join(result.output.split())  # the table's title (rich wraps it)
+    (world,) = worlds
+    assert world.config.scene.pedestrians.look == "legs"
+    assert len(_leg_geoms(world.model)) == 2 * 2  # two legs for each of the two pedestrians
+    # Every estimator built, the one the episode ran with included, detects legs and scores the legs' visibility.
+    assert len(built) >= 2
+    for est in built:
+        assert est.config.pedestrian_look == "legs" and est.detector_config.look == "legs"
+    assert built[-1]._visibility.legs
+    assert json.loads((out / "config.json").read_text())["loop_config"]["pedestrian_look"] == "legs"
+    for other in (["--pedestrian-look", "body"], []):
+        resumed = CliRunner().invoke(app, [*args, "--resume", *other])
+        assert resumed.exit_code == 2 and "differs" in resumed.output, (other, resumed.output)
+    # The default look leaves the title and config.json as before.
+    body = tmp_path / "body"
+    result = CliRunner().invoke(app, ["validate", *FAST, "--policy", "orca", "--episodes", "1", "--out", str(body)])
+    assert result.exit_code == 0 and "pedestrians:" not in " ".join(result.output.split()), result.output
+    assert "pedestrian_look" not in json.loads((body / "config.json").read_text())["loop_config"]
+    assert not _leg_geoms(worlds[-1].model)
+
+
+def test_a_legs_look_episode_scores_the_legs_visibility():
+    """A real closed-loop episode with LiDAR perception in the legs look: the LiDAR never hits a body capsule, so
+    with the body's visible fraction nobody would be eligible and recall would be 0 (or undefined)."""
+    import math
+
+    from policies.baselines import OrcaPolicy
+    from twin.crowd.scenarios import ScenarioConfig
+    from twin.latency import LatencyModel
+    from twin.loop import LidarEstimator, LoopConfig, make_world, run_episode
+
+    cfg = LoopConfig(scenario=ScenarioConfig(num_humans=3), wheels="fast", perception="lidar",
+                     latency=LatencyModel.parse("zero"), pedestrian_look="legs")
+    world = make_world(cfg)
+    est = LidarEstimator(cfg)
+    record = run_episode(world, OrcaPolicy(), cfg, seed=0, episode=0, estimator=est)
+    assert not record.physics_failure
+    assert est.detector_config.look == "legs" and est._visibility.legs
+    ped_bodies = {world.model.geom(f"pedestrian_{i:02d}_geom").id for i in range(3)}
+    assert not ped_bodies & set(est.lidar.true_geom.tolist())  # the LiDAR sees legs only
+    m = record.perception_metrics
+    assert m["counts"]["eligible"] > 0  # pedestrians at least half visible: their legs, not their bodies
+    assert math.isfinite(m["recall"]) and m["recall"] > 0.5, m

@@ -29,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
+from twin.world.layers import GROUP_LIDAR_HIDDEN
+
 CAMERAS: tuple[str, ...] = ("top", "chase")
 LIDAR_MODES: tuple[str, ...] = ("hits", "beams", "none")
 BACKENDS: tuple[str, ...] = ("egl", "osmesa")
@@ -43,6 +45,8 @@ TENTATIVE_RGBA = np.array([0.6, 0.6, 0.6, 0.4], np.float32)
 GOAL_RGBA = np.array([0.15, 0.85, 0.25, 0.8], np.float32)
 FLOOR_RGBA = np.array([0.17, 0.18, 0.21, 1.0], np.float32)
 GRID_RGBA = np.array([0.33, 0.35, 0.4, 1.0], np.float32)
+#: Opacity of the geoms the LiDAR does not see (the body capsules of the "legs" look) in the video.
+LIDAR_HIDDEN_ALPHA = 0.3
 
 
 class GLBackendError(RuntimeError):
@@ -242,6 +246,11 @@ class OffscreenRenderer:
         flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
         flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0
         self._opt = mujoco.MjvOption()
+        # MuJoCo's default option leaves geom group 4 undrawn: there sit the pedestrians' body capsules of the "legs"
+        # look (GROUP_LIDAR_HIDDEN; no geom in the body look). Draw them, translucent, so the legs inside show.
+        self._opt.geomgroup[GROUP_LIDAR_HIDDEN] = 1
+        hidden = self.model.geom_group == GROUP_LIDAR_HIDDEN
+        self.model.geom_rgba[hidden, 3] = np.minimum(self.model.geom_rgba[hidden, 3], LIDAR_HIDDEN_ALPHA)
         self._pert = mujoco.MjvPerturb()
         self.camera = mujoco.MjvCamera()
         self.camera.type = mujoco.mjtCamera.mjCAMERA_FREE
