@@ -42,10 +42,11 @@ from twin.loop import body_command
 from twin.navstate import build_navstate
 from twin.perception.detection import DetectorConfig, detect
 from twin.perception.estimate import EstimatorConfig, estimate_navstate
-from twin.perception.metrics import MetricsConfig, PedestrianVisibility, PerceptionMetrics
+from twin.perception.metrics import MetricsConfig, PerceptionMetrics
 from twin.perception.tracking import Tracker, TrackerConfig
 from twin.provenance import provenance, write_json
 from twin.sensors.lidar import Lidar, LidarConfig, LidarNoise
+from twin.sensors.visibility import PedestrianVisibility
 from twin.world.pedestrians import PedestrianConfig
 from twin.world.scene import SceneConfig
 from twin.world.twin_world import TwinWorld, TwinWorldConfig

@@ -434,8 +434,9 @@ class LidarEstimator:
         self.localized_pose_world = None
 
     def reset(self, world, scenario: Scenario, first, seed: int) -> None:
-        from twin.perception.metrics import PedestrianVisibility, PerceptionMetrics
+        from twin.perception.metrics import PerceptionMetrics
         from twin.sensors.lidar import Lidar
+        from twin.sensors.visibility import PedestrianVisibility
 
         self.scenario = scenario
         self.lidar = Lidar(world.model, world.data, self.lidar_config, rng=np.random.default_rng(seed))
