@@ -59,9 +59,10 @@ def record(dir: Path = typer.Option(Path("runs/replay")), humans: list[int] = ty
            noise: str = typer.Option("default"), look: str = typer.Option("body", help="'body' or 'legs'.")) -> None:
     _check_look(look)
     import torch
-    from bench_perception import POLICY_PERIOD_S, Visibility, _orca_policy, orca_command
+    from bench_perception import POLICY_PERIOD_S, _orca_policy, orca_command
 
     from twin.sensors.lidar import Lidar, LidarConfig, LidarNoise
+    from twin.sensors.visibility import PedestrianVisibility
     from twin.world.pedestrians import PedestrianConfig
     from twin.world.scene import SceneConfig
     from twin.world.twin_world import TwinWorld, TwinWorldConfig
@@ -78,7 +79,7 @@ def record(dir: Path = typer.Option(Path("runs/replay")), humans: list[int] = ty
             ep_seed = seed * 1000 + k
             step = world.reset(scenario, seed=ep_seed)
             lidar = Lidar(world.model, world.data, lidar_config, rng=np.random.default_rng([ep_seed, 11]))
-            visibility = Visibility(world, lidar, n)
+            visibility = PedestrianVisibility(world.model, world.data, lidar, world.config.scene.pedestrians, n)
             radius = world.config.scene.pedestrians.radius_m
             period = lidar_config.period_s
             per_policy = round(POLICY_PERIOD_S / period)
@@ -109,7 +110,7 @@ def record(dir: Path = typer.Option(Path("runs/replay")), humans: list[int] = ty
                 rec["pose"].append(pose.copy())
                 rec["gt_pos"].append(truth.human_pos_world.copy())
                 rec["gt_vel"].append(truth.human_vel_world.copy())
-                rec["vis"].append(visibility(scan.angle_increment, pose, gt_robot))
+                rec["vis"].append(visibility(pose, gt_robot))
                 if np.linalg.norm(pose[:2] - goal) < scenario.robot_radius:
                     break
             np.savez_compressed(_path(dir, seed, n, k, noise, look), meta=json.dumps(meta),
