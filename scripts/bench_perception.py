@@ -62,9 +62,12 @@ def _orca_policy():
     return OrcaPolicy()
 
 
-def orca_command(policy, state, truth) -> Command:
-    """The driving policy's world-frame velocity for `state` as a body-frame command at the true heading
-    (no yaw hold: wz 0)."""
+def orca_command(policy, truth, goal: np.ndarray, radius: float, robot_radius: float) -> Command:
+    """The driving policy's action on the ground-truth NavState (humans of `radius`) as a body-frame command
+    at the true heading (no yaw hold: wz 0). Only the driving sees ground truth."""
+    n = len(truth.human_pos_world)
+    state = build_navstate(truth.robot_pose_world[:2], truth.robot_vel_world[:2], goal, truth.human_pos_world,
+                           truth.human_vel_world, np.full(n, radius), v_pref=1.0, robot_radius=robot_radius)
     yaw = float(truth.robot_pose_world[2])
     return body_command(np.asarray(policy.act(state)[0], np.float64), yaw, yaw, 0.0)
 
@@ -92,10 +95,7 @@ def run_episode(world: TwinWorld, scenario, lidar_config: LidarConfig, detector:
     for k in range(round(seconds / period)):
         truth = step.truth
         if k % scans_per_policy == 0:
-            state = build_navstate(truth.robot_pose_world[:2], truth.robot_vel_world[:2], goal,
-                                   truth.human_pos_world, truth.human_vel_world, np.full(n, radius),
-                                   v_pref=1.0, robot_radius=scenario.robot_radius)
-            command = orca_command(policy, state, truth)
+            command = orca_command(policy, truth, goal, radius, scenario.robot_radius)
         step = world.step(command, period)
         if step.failure is not None:
             raise RuntimeError(f"physics failure: {step.failure.cause}")

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import json
 import sys
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -147,7 +147,7 @@ def run_cell(dir: Path, seeds: list[int], humans: int, episodes: int, modes: fro
         return current[0]
 
     parts = []
-    with hijack_veto(lambda: current[0]) if "hijack" in modes else _nothing():
+    with hijack_veto(lambda: current[0]) if "hijack" in modes else nullcontext():
         for s in seeds:
             for k in range(episodes):
                 p = _path(dir, s, humans, k, "default")
@@ -161,11 +161,6 @@ def run_cell(dir: Path, seeds: list[int], humans: int, episodes: int, modes: fro
     return {"modes": sorted(modes), "relink_window_s": config.relink_window_s, "humans": humans, "seeds": seeds,
             "episodes": len(parts), **{k: round(summ[k], 4) for k in QUALITY_KEYS},
             "switches": summ["counts"]["id_switches"], "track_s": round(summ["track_seconds"], 1)}
-
-
-@contextmanager
-def _nothing():
-    yield
 
 
 @app.command()

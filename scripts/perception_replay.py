@@ -33,10 +33,10 @@ sys.path.insert(0, str(ROOT / "scripts"))  # bench_perception
 from twin.contracts import Command, LaserScan  # noqa: E402
 from twin.crowd.scenarios import ScenarioConfig, episode_scenario  # noqa: E402
 from twin.geometry import robot_from_world  # noqa: E402
-from twin.navstate import build_navstate  # noqa: E402
 from twin.perception.detection import DetectorConfig, detect  # noqa: E402
 from twin.perception.metrics import MetricsConfig, PerceptionMetrics  # noqa: E402
 from twin.perception.tracking import Tracker, TrackerConfig  # noqa: E402
+from twin.validation import config_from_overrides  # noqa: E402
 
 app = typer.Typer(add_completion=False)
 QUALITY_KEYS = ("recall", "precision", "recall_all", "position_rmse_m", "velocity_rmse_m_s",
@@ -90,10 +90,7 @@ def record(dir: Path = typer.Option(Path("runs/replay")), humans: list[int] = ty
             for i in range(round(seconds / period)):
                 truth = step.truth
                 if i % per_policy == 0:
-                    state = build_navstate(truth.robot_pose_world[:2], truth.robot_vel_world[:2], goal,
-                                           truth.human_pos_world, truth.human_vel_world, np.full(n, radius),
-                                           v_pref=1.0, robot_radius=scenario.robot_radius)
-                    command = orca_command(policy, state, truth)
+                    command = orca_command(policy, truth, goal, radius, scenario.robot_radius)
                 step = world.step(command, period)
                 truth = step.truth
                 scan = lidar.scan()
@@ -119,13 +116,10 @@ def record(dir: Path = typer.Option(Path("runs/replay")), humans: list[int] = ty
 
 
 def _config(overrides: list[str]) -> TrackerConfig:
-    kw = {}
-    for item in overrides:
-        name, value = item.split("=", 1)
-        field = TrackerConfig.__dataclass_fields__[name]
-        kw[name] = (value.lower() in ("1", "true", "yes")) if field.type in (bool, "bool") else \
-            (int(value) if field.type in (int, "int") else float(value))
-    return TrackerConfig(**kw)
+    try:
+        return config_from_overrides(TrackerConfig, overrides, "tracker")[0]
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--set") from exc
 
 
 def replay_episode(path: Path, tracker_config: TrackerConfig, events: list | None = None,

@@ -197,52 +197,18 @@ TRACKER_HELP = ("Tracker setting NAME=VALUE of the LiDAR perception (a field of 
 
 def _tracker_config(items: list[str], perception: str) -> tuple:
     """(TrackerConfig, {name: value}) of the `--tracker NAME=VALUE` options; a bad one is a one-line error."""
-    import dataclasses
-    import math
-    import typing
-
     from twin.perception.tracking import TrackerConfig
-
-    def fail(message: str) -> typer.BadParameter:
-        return typer.BadParameter(message, param_hint="--tracker")
+    from twin.validation import config_from_overrides
 
     if not items:
         return TrackerConfig(), {}
     if perception != "lidar":
-        raise fail(f"applies to --perception lidar only (--perception {perception} has no tracker)")
-    types = typing.get_type_hints(TrackerConfig)
-    names = [f.name for f in dataclasses.fields(TrackerConfig) if f.init]
-    overrides: dict = {}
-    for item in items:
-        name, sep, text = (part.strip() for part in item.partition("="))
-        if not sep or not name:
-            raise fail(f"takes NAME=VALUE, got {item!r}")
-        if name not in names:
-            raise fail(f"unknown tracker setting {name!r}; valid: {', '.join(names)}")
-        if name in overrides:
-            raise fail(f"{name} is given twice")
-        kind = types[name]
-        try:
-            if kind is bool:
-                words = {"true": True, "1": True, "yes": True, "on": True,
-                         "false": False, "0": False, "no": False, "off": False}
-                value = words[text.lower()]
-            elif kind is int:
-                value = int(text)
-            elif kind is float:
-                value = float(text)
-                if not math.isfinite(value):
-                    raise ValueError
-            else:
-                raise fail(f"{name} ({kind}) cannot be set from the command line")
-        except (KeyError, ValueError) as exc:
-            what = {bool: "true or false", int: "an integer", float: "a finite number"}[kind]
-            raise fail(f"{name} takes {what}, got {text!r}") from exc
-        overrides[name] = value
+        raise typer.BadParameter(f"applies to --perception lidar only (--perception {perception} has no tracker)",
+                                 param_hint="--tracker")
     try:
-        return TrackerConfig(**overrides), overrides
-    except (ValueError, TypeError) as exc:
-        raise fail(str(exc)) from exc
+        return config_from_overrides(TrackerConfig, items, "tracker")
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--tracker") from exc
 
 
 def _print_summary(summary: dict, title: str) -> None:

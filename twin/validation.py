@@ -83,3 +83,46 @@ def integer_ratio(period_s: float, base_s: float) -> int | None:
     if n < 1 or abs(ratio - n) > 1e-9 * max(1.0, ratio):
         return None
     return int(n)
+
+
+def config_from_overrides(cls: type, items: list[str], what: str | None = None) -> tuple[Any, dict]:
+    """(cls(**overrides), overrides) for ``NAME=VALUE`` strings naming fields of the frozen dataclass `cls`.
+
+    Values parse by the field's type (bool: true/false/1/0/yes/no/on/off; int; float, finite); a malformed
+    item, an unknown or repeated name, a value of the wrong type or the config's own check is a ValueError
+    whose message names the culprit (``twin validate --tracker`` and ``perception_replay.py --set`` use it);
+    `what` names the settings in the unknown-name message (default: the class name).
+    """
+    import dataclasses
+    import typing
+
+    types = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls) if f.init]
+    words = {"true": True, "1": True, "yes": True, "on": True, "false": False, "0": False, "no": False, "off": False}
+    overrides: dict = {}
+    for item in items:
+        name, sep, text = (part.strip() for part in item.partition("="))
+        if not sep or not name:
+            raise ValueError(f"takes NAME=VALUE, got {item!r}")
+        if name not in names:
+            raise ValueError(f"unknown {what or cls.__name__} setting {name!r}; valid: {', '.join(names)}")
+        if name in overrides:
+            raise ValueError(f"{name} is given twice")
+        kind = types[name]
+        if kind not in (bool, int, float):
+            raise ValueError(f"{name} ({kind}) cannot be set as NAME=VALUE")
+        try:
+            if kind is bool:
+                value = words[text.lower()]
+            else:
+                value = kind(text)
+                if kind is float and not math.isfinite(value):
+                    raise ValueError
+        except (KeyError, ValueError) as exc:
+            what = {bool: "true or false", int: "an integer", float: "a finite number"}[kind]
+            raise ValueError(f"{name} takes {what}, got {text!r}") from exc
+        overrides[name] = value
+    try:
+        return cls(**overrides), overrides
+    except TypeError as exc:
+        raise ValueError(str(exc)) from exc

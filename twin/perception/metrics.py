@@ -78,18 +78,28 @@ def visible_fraction(
 
 
 @njit(cache=True)
-def _visible_fraction(true_geom, angle_increment, ped_geom, ped_pos_sensor, ped_radius):
-    n = ped_geom.shape[0]
+def _beams_on(true_geom, geoms):
+    """(N,) beams that hit any of pedestrian i's geoms `geoms[i]` ((N, K) geom ids), from the per-beam hit ids."""
+    n = geoms.shape[0]
     top = -1
-    for g in ped_geom:
-        top = max(top, g)
+    for i in range(n):
+        for k in range(geoms.shape[1]):
+            top = max(top, geoms[i, k])
     who = np.full(top + 2, -1, np.int64)  # geom id -> pedestrian index
     for i in range(n):
-        who[ped_geom[i]] = i
+        for k in range(geoms.shape[1]):
+            who[geoms[i, k]] = i
     hits = np.zeros(n)
     for g in true_geom:
         if 0 <= g <= top and who[g] >= 0:
             hits[who[g]] += 1.0
+    return hits
+
+
+@njit(cache=True)
+def _visible_fraction(true_geom, angle_increment, ped_geom, ped_pos_sensor, ped_radius):
+    n = ped_geom.shape[0]
+    hits = _beams_on(true_geom, ped_geom.reshape(n, 1))
     out = np.empty(n)
     for i in range(n):
         d = math.hypot(ped_pos_sensor[i, 0], ped_pos_sensor[i, 1])
@@ -118,17 +128,7 @@ def visible_fraction_legs(
 @njit(cache=True)
 def _visible_fraction_legs(true_geom, angle_increment, leg_geom, leg_pos, leg_radius):
     n = leg_geom.shape[0]
-    top = -1
-    for i in range(n):
-        top = max(top, leg_geom[i, 0], leg_geom[i, 1])
-    who = np.full(top + 2, -1, np.int64)
-    for i in range(n):
-        who[leg_geom[i, 0]] = i
-        who[leg_geom[i, 1]] = i
-    hits = np.zeros(n)
-    for g in true_geom:
-        if 0 <= g <= top and who[g] >= 0:
-            hits[who[g]] += 1.0
+    hits = _beams_on(true_geom, leg_geom)
     out = np.empty(n)
     for i in range(n):
         lo = np.empty(2)
